@@ -12,8 +12,8 @@ Parts (select any on the command line; default: all):
 * ``nonaffine``: ``nonaffine_mimo``, DSD against joint diffusion (no GSF).
 * ``pendulum``, ``burgers``: preset cpu, target loss, energy and times.
 
-    python bench/sedc.py kuramoto --save runs/bench-kuramoto
-    python bench/sedc.py kuramoto --load runs/bench-kuramoto --guidance 2 --guidance 4
+    python bench/sedc.py kuramoto --save runs/bench            # model in runs/bench/kuramoto
+    python bench/sedc.py kuramoto --load runs/bench --guidance 2 --guidance 4
     python bench/sedc.py rank_deficient nonaffine --train-size 2000
     python bench/sedc.py pendulum --set train_steps=1500 --set gsf_rounds=1
 """
@@ -62,6 +62,19 @@ def _plan(model: sedc.SEDC, y0: np.ndarray, yf: np.ndarray, **kw: Any) -> tuple[
     return evaluate(model.system, y0, yf, plan.u), seconds, plan
 
 
+def _obtain(name: str, args: argparse.Namespace) -> tuple[sedc.SEDC, float]:
+    """The part's model: loaded from ``args.load/<name>``, or trained (and saved to
+    ``args.save/<name>`` when asked); training seconds (NaN when loaded)."""
+    if args.load:
+        folder = os.path.join(args.load, name)
+        print(f"{name}: model loaded from {folder}")
+        return sedc.SEDC.load(folder), float("nan")
+    model, seconds = _train(dynamics.make(name), args.train_size, args.seed, **args.overrides)
+    if args.save:
+        model.save(os.path.join(args.save, name))
+    return model, seconds
+
+
 def _train_summary(model: sedc.SEDC, seconds: float) -> None:
     h = model.history["train"]
     print(f"  parameters: {model.num_parameters()}  (c = {model.width})")
@@ -76,35 +89,22 @@ def _train_summary(model: sedc.SEDC, seconds: float) -> None:
 
 
 def _oracle(system: dynamics.ControlSystem, y0: np.ndarray, yf: np.ndarray) -> tuple[np.ndarray | None, str]:
-    """Energy of the NMPC oracle on the tasks, or None and the reason."""
+    """Energy of the open-loop NMPC oracle on the tasks, or None and the solver's error."""
+    from classical import NonlinearMPC
+
     try:
-        from classical import NonlinearMPC  # type: ignore[attr-defined]
-    except ImportError as exc:
-        return None, f"classical.NonlinearMPC not importable ({exc})"
-    try:
-        try:
-            ctrl = NonlinearMPC(system, mode="open-loop")
-        except TypeError:
-            ctrl = NonlinearMPC(system)
-        ctrl.fit(system.dataset(10, seed=0))
-        plan = ctrl.plan(y0, yf)
-        ev = evaluate(system, y0, yf, plan.u)
-        return ev["energy"], f"NonlinearMPC oracle (target loss {_fmt(ev['target_loss'])})"
-    except Exception as exc:  # a colleague's solver failing is a recorded result
-        return None, f"classical.NonlinearMPC failed: {type(exc).__name__}: {exc}"
+        plan = NonlinearMPC(system, mode="open-loop").fit(system.dataset(10, seed=0)).plan(y0, yf)
+    except RuntimeError as exc:  # a failed solve is reported, the SEDC figures still print
+        return None, f"NonlinearMPC failed: {exc}"
+    ev = evaluate(system, y0, yf, plan.u)
+    return ev["energy"], f"NonlinearMPC oracle (target loss {_fmt(ev['target_loss'])})"
 
 
 def kuramoto(args: argparse.Namespace) -> dict[str, Any]:
     system = dynamics.make("kuramoto")
     y0, yf = system.tasks(args.tasks, seed=args.seed)
-    if args.load:
-        model, train_s = sedc.SEDC.load(args.load), float("nan")
-        print(f"kuramoto: model loaded from {args.load}, {args.tasks} tasks, seed {args.seed}")
-    else:
-        model, train_s = _train(system, args.train_size, args.seed, **args.overrides)
-        print(f"kuramoto: {args.train_size} trajectories, preset cpu, {args.tasks} tasks, seed {args.seed}")
-        if args.save:
-            model.save(args.save)
+    model, train_s = _obtain("kuramoto", args)
+    print(f"kuramoto: {args.train_size} trajectories, preset cpu, {args.tasks} tasks, seed {args.seed}")
     _train_summary(model, train_s)
     for lam in args.guidance:
         ev, s, _ = _plan(model, y0, yf, execution="closed-loop", guidance_scale=lam)
@@ -167,7 +167,7 @@ def nonaffine(args: argparse.Namespace) -> dict[str, Any]:
 def _single(name: str, args: argparse.Namespace) -> dict[str, Any]:
     system = dynamics.make(name)
     y0, yf = system.tasks(args.tasks, seed=args.seed)
-    model, train_s = _train(system, args.train_size, args.seed, **args.overrides)
+    model, train_s = _obtain(name, args)
     print(f"{name}: {args.train_size} trajectories, preset cpu {args.overrides or ''}, {args.tasks} tasks")
     _train_summary(model, train_s)
     out: dict[str, Any] = {"train_seconds": train_s}
@@ -176,6 +176,14 @@ def _single(name: str, args: argparse.Namespace) -> dict[str, Any]:
         print(f"  {execution}: target loss {_fmt(ev['target_loss'])}, energy {_fmt(ev['energy'])}, plan {s:.1f} s; "
               f"data energy {model.history['train']['data_energy']:.3f}")
         out[execution] = {"target_loss": float(ev["target_loss"].mean()), "energy": float(ev["energy"].mean()), "plan_seconds": s}
+    if name == "burgers":  # one oracle task costs minutes here (see bench/classical.py)
+        print("  oracle comparison not made on burgers: the NMPC oracle takes minutes per task")
+        return out
+    oracle, note = _oracle(system, y0, yf)
+    if oracle is not None:
+        J = out["closed-loop"]["energy"]
+        print(f"  vs {note}: oracle energy {_fmt(oracle)}; SEDC/oracle = {J / oracle.mean():.2f} (closed loop)")
+        out["oracle_energy"] = float(oracle.mean())
     return out
 
 
@@ -203,8 +211,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="SEDCConfig override (JSON value)")
     p.add_argument("--json", help="also write the figures to this JSON file")
-    p.add_argument("--save", help="kuramoto: save the trained model in this folder")
-    p.add_argument("--load", help="kuramoto: plan with the model saved in this folder instead of training")
+    p.add_argument("--save", help="save each part's trained model in FOLDER/<part>")
+    p.add_argument("--load", help="plan with the models saved in FOLDER/<part> instead of training")
     p.add_argument("--guidance", type=float, action="append", default=[], metavar="LAMBDA",
                    help="kuramoto: also plan closed loop with this guidance scale (repeatable)")
     args = p.parse_args(argv)

@@ -54,8 +54,12 @@ def _common(p: argparse.ArgumentParser, out: str) -> None:
     p.add_argument("--out", default=out, help=f"output folder (default {out})")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--threads", type=int, default=None,
-                   help="torch CPU threads (default: 1 with preset smoke, whose tiny networks run fastest on one "
-                        "thread, else min(4, CPU count))")
+                   help="torch CPU threads per process (default: 1 with preset smoke, whose tiny networks run fastest "
+                        "on one thread, or with --jobs > 1; else min(4, CPU count))")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="worker processes that train and plan the methods side by side (default 1; on a machine with "
+                        "C cores, --jobs C runs about C times faster than one process: small networks gain little "
+                        "from more threads)")
 
 
 def _system_args(p: argparse.ArgumentParser, default: str | None) -> None:
@@ -150,7 +154,8 @@ def cmd_compare(args: argparse.Namespace, argv: Sequence[str]) -> int:
         train_size = experiments.default_train_size(system, args.preset)
     names = registry.resolve(args.methods, system)
     y0, yf = _tasks(system, args, seeds[0])
-    comp = compare(system, names, train_size, y0, yf, seeds=seeds, preset=args.preset, out=Path(args.out), progress=_progress(args))
+    comp = compare(system, names, train_size, y0, yf, seeds=seeds, preset=args.preset, out=Path(args.out), progress=_progress(args),
+                   jobs=args.jobs, threads=args.threads)
     print(markdown_table(comp.summary["methods"], f"{system.name} — `{_command(argv)}`"))
     print(f"wrote {Path(args.out) / 'results.json'}")
     return 0
@@ -164,10 +169,14 @@ def set_threads(args: argparse.Namespace) -> int:
     """Apply ``--threads`` to torch (see its help for the default); returns the count."""
     import torch
 
+    jobs = getattr(args, "jobs", 1)
+    if jobs < 1:
+        raise ValueError(f"--jobs must be a positive integer; got {jobs}")
     n = args.threads if getattr(args, "threads", None) is not None else (
-        1 if getattr(args, "preset", "cpu") == "smoke" else min(4, os.cpu_count() or 1))
+        1 if getattr(args, "preset", "cpu") == "smoke" or jobs > 1 else min(4, os.cpu_count() or 1))
     if n < 1:
         raise ValueError(f"--threads must be a positive integer; got {n}")
+    args.threads = n
     torch.set_num_threads(n)
     return n
 
@@ -189,7 +198,7 @@ def _dispatch(args: argparse.Namespace, argv: Sequence[str]) -> int:
     out = Path(args.out)
     seeds = _seeds(args)
     progress = _progress(args)
-    kw = dict(preset=args.preset, seeds=seeds, n_tasks=args.tasks, progress=progress)
+    kw = dict(preset=args.preset, seeds=seeds, n_tasks=args.tasks, progress=progress, jobs=args.jobs, threads=args.threads)
     if args.command == "compare":
         return cmd_compare(args, argv)
     if args.command == "sweep":
@@ -201,7 +210,8 @@ def _dispatch(args: argparse.Namespace, argv: Sequence[str]) -> int:
     elif args.command == "linear-check":
         system = dynamics.make(args.system, **dict(args.param))
         table = experiments.linear_check(system, out, command, preset=args.preset, seed=seeds[0], n_tasks=args.tasks,
-                                         train_size=args.train_size, progress=progress)
+                                         train_size=args.train_size, progress=progress,
+                                         jobs=args.jobs, threads=args.threads)
         print(experiments.linear_check_markdown(table))
         print(f"wrote {out / 'results.json'}")
         return 0
@@ -217,7 +227,8 @@ def _dispatch(args: argparse.Namespace, argv: Sequence[str]) -> int:
         table = experiments.swing(out, command, methods=registry.resolve(args.methods, system), train_size=args.train_size, **kw)
     elif args.command == "report":
         sections = tuple(x.strip() for x in args.sections.split(",") if x.strip())
-        page = report(out, preset=args.preset, seeds=seeds, n_tasks=args.tasks, sections=sections, progress=progress)
+        page = report(out, preset=args.preset, seeds=seeds, n_tasks=args.tasks, sections=sections, progress=progress,
+                      jobs=args.jobs, threads=args.threads)
         print(f"wrote {page}")
         return 0
     else:  # argparse restricts the choices; this line is unreachable

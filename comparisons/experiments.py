@@ -11,6 +11,9 @@ card without one) with preset ``paper``, 5 000 with ``cpu`` and 100 with ``smoke
 
 from __future__ import annotations
 
+import multiprocessing
+import sys
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -65,14 +68,18 @@ def run_grid(
     n_tasks: int,
     task_seed: int,
     progress: Callable[[str], None] | None = print,
+    jobs: int = 1,
+    threads: int = 1,
 ) -> dict[str, Any]:
-    """Run every row's comparison and write the grid's results.json and results.md."""
+    """Run every row's comparison and write the grid's results.json and results.md; ``jobs``
+    worker processes of ``threads`` torch threads each run a row's methods (`harness.compare`)."""
     out = Path(out)
     table: dict[str, Any] = {"experiment": name, "command": command, "preset": preset, "seeds": seeds, "n_tasks": n_tasks, "rows": {}}
     for row in rows:
         y0, yf = row.tasks if row.tasks is not None else row.system.tasks(n_tasks, seed=task_seed)
         comp = compare(row.system, row.methods, row.train_size, y0, yf, seeds=seeds, preset=preset,
-                       out=out / row.label, progress=progress, data_transform=row.data_transform, plots=False)
+                       out=out / row.label, progress=progress, data_transform=row.data_transform, plots=False,
+                       jobs=jobs, threads=threads)
         table["rows"][row.label] = {"system": row.system.name, "params": row.system.params, "train_size": row.train_size, **row.extra, "methods": comp.summary["methods"]}
     write_json(out / "results.json", table)
     write_text(out / "results.md", grid_markdown(table))
@@ -115,11 +122,11 @@ def _metric(table: dict[str, Any], label: str, method: str, key: str = "target_l
 # ----------------------------------------------------------------------------- experiments
 def sweep(system: dynamics.ControlSystem, methods: list[str], out: Path, command: str, preset: str = "cpu",
           seeds: list[int] = [0], n_tasks: int | None = None, fractions: tuple[float, ...] = (0.01, 0.05, 0.1, 0.2, 1.0),
-          progress: Callable[[str], None] | None = print) -> dict[str, Any]:
+          progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1) -> dict[str, Any]:
     """Sample efficiency: every method at each fraction of the full training size."""
     full = full_size(system, preset)
     rows = [Row(f"{100 * f:g}%", system, methods, max(2, int(round(f * full))), extra={"fraction": f}) for f in fractions]
-    table = run_grid("sweep", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress)
+    table = run_grid("sweep", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads)
     sizes = [r.train_size for r in rows]
     series = {m: [_metric(table, r.label, m) or np.nan for r in rows] for m in methods}
     line_plot(out / "sweep.png", sizes, series, f"{system.name}: sample efficiency", "training trajectories", "mean target loss [state units²]", logx=True)
@@ -127,12 +134,12 @@ def sweep(system: dynamics.ControlSystem, methods: list[str], out: Path, command
 
 
 def ablate(system: dynamics.ControlSystem, out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0],
-           n_tasks: int | None = None, progress: Callable[[str], None] | None = print) -> dict[str, Any]:
+           n_tasks: int | None = None, progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1) -> dict[str, Any]:
     """Full SEDC against w/o DSD, w/o DMD, w/o GSF at 10 % and 100 % of the full size."""
     methods = ["sedc", "sedc-no-dsd", "sedc-no-dmd", "sedc-no-gsf"]
     full = full_size(system, preset)
     rows = [Row(f"{100 * f:g}%", system, methods, max(2, int(round(f * full))), extra={"fraction": f}) for f in (0.1, 1.0)]
-    table = run_grid("ablate", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress)
+    table = run_grid("ablate", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads)
     bar_plot(out / "ablate.png", [r.label for r in rows], {m: [_metric(table, r.label, m) for r in rows] for m in methods},
              f"{system.name}: ablation", "mean target loss [state units²]")
     return table
@@ -140,28 +147,28 @@ def ablate(system: dynamics.ControlSystem, out: Path, command: str, preset: str 
 
 def dmd_gamma(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
               gammas: tuple[float, ...] = (1.0, 2.0, 4.0), train_size: int | None = None,
-              progress: Callable[[str], None] | None = print) -> dict[str, Any]:
+              progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1) -> dict[str, Any]:
     """Kuramoto coupling γ ∈ {1, 2, 4}: DMD with O1 + O2 (`sedc`) against O1 only (`sedc-linear`)."""
     methods = ["sedc", "sedc-linear"]
     rows = []
     for g in gammas:
         system = dynamics.make("kuramoto", gamma=g)
         rows.append(Row(f"gamma={g:g}", system, methods, train_size or default_train_size(system, preset), extra={"gamma": g}))
-    table = run_grid("dmd-gamma", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress)
+    table = run_grid("dmd-gamma", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads)
     line_plot(out / "dmd_gamma.png", list(gammas), {m: [_metric(table, r.label, m) or np.nan for r in rows] for m in methods},
               "kuramoto: DMD modes against coupling γ", "coupling γ [1/s]", "mean target loss [rad²]")
     return table
 
 
 def dmd_order(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
-              train_size: int | None = None, progress: Callable[[str], None] | None = print) -> dict[str, Any]:
+              train_size: int | None = None, progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1) -> dict[str, Any]:
     """Oscillators of order 1, 2, 3: single U-Net (`sedc-no-dmd`), DMD (`sedc`), O1 only (`sedc-linear`)."""
     methods = ["sedc-no-dmd", "sedc", "sedc-linear"]
     rows = []
     for label, name in (("linear", "oscillator"), ("quadratic", "oscillator_quadratic"), ("cubic", "oscillator_cubic")):
         system = dynamics.make(name)
         rows.append(Row(label, system, methods, train_size or default_train_size(system, preset)))
-    table = run_grid("dmd-order", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress)
+    table = run_grid("dmd-order", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads)
     bar_plot(out / "dmd_order.png", [r.label for r in rows], {m: [_metric(table, r.label, m) for r in rows] for m in methods},
              "oscillators: DMD against nonlinearity order", "mean target loss [state units²]")
     return table
@@ -169,7 +176,7 @@ def dmd_order(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [
 
 def noise(system: dynamics.ControlSystem, out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0],
           n_tasks: int | None = None, sigmas: tuple[float, ...] = (0.0, 1e-3, 1e-2, 1e-1), methods: list[str] | None = None,
-          train_size: int | None = None, progress: Callable[[str], None] | None = print) -> dict[str, Any]:
+          train_size: int | None = None, progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1) -> dict[str, Any]:
     """Observation noise on the training states: ``y_obs = y + σ ε``, ε ~ N(0, I), drawn per
     seed; the controls are kept. Scores re-simulate in the noiseless system as always."""
     methods = methods or ["sedc"]
@@ -181,7 +188,7 @@ def noise(system: dynamics.ControlSystem, out: Path, command: str, preset: str =
             rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7,)))
             return dynamics.Trajectories(data.y + _s * rng.standard_normal(data.y.shape), data.u)
         rows.append(Row(f"sigma={s:g}", system, methods, train_size or default_train_size(system, preset), data_transform=transform, extra={"sigma": s}))
-    table = run_grid("noise", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress)
+    table = run_grid("noise", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads)
     xs = [max(s, 1e-4) for s in sigmas]
     line_plot(out / "noise.png", xs, {m: [_metric(table, r.label, m) or np.nan for r in rows] for m in methods},
               f"{system.name}: observation noise on training states (σ = 0 drawn at 1e-4)", "noise σ [state units]",
@@ -191,12 +198,12 @@ def noise(system: dynamics.ControlSystem, out: Path, command: str, preset: str =
 
 def swing(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
           methods: list[str] | None = None, train_size: int | None = None,
-          progress: Callable[[str], None] | None = print) -> dict[str, Any]:
+          progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1) -> dict[str, Any]:
     """New England 39-bus recovery after a fault: SEDC against DecisionDiffuser and the others."""
     system = dynamics.make("swing39")
     methods = methods or ["sedc", "decision-diffuser", "pid", "oracle"]
     row = Row("swing39", system, methods, train_size or default_train_size(system, preset))
-    table = run_grid("swing", [row], out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress)
+    table = run_grid("swing", [row], out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads)
     # frequency deviations of task 0 over time, per method
     from .plots import plt
 
@@ -214,9 +221,35 @@ def swing(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0], 
     return table
 
 
+def _linear_variant(system: dynamics.LinearSystem, variant: str, data: dynamics.Trajectories, y0: np.ndarray,
+                    yf: np.ndarray, star: np.ndarray, j_star: np.ndarray, preset: str, seed: int,
+                    progress: bool) -> list[dict[str, float]]:
+    """One linear-check variant: fit with GSF, scoring the tasks after round 0 and every round."""
+    import sedc
+    from dynamics.metrics import evaluate
+
+    n_tasks = y0.shape[0]
+    model = sedc.from_name(variant, system, preset=preset, seed=seed)
+    rounds: list[dict[str, float]] = []
+
+    def record(round_index: int, m: Any) -> None:
+        u = m.plan(y0, yf).u
+        scores = evaluate(system, y0, yf, u)
+        err = np.linalg.norm((u - star).reshape(n_tasks, -1), axis=1) / np.linalg.norm(star.reshape(n_tasks, -1), axis=1)
+        row = {"round": round_index, "relative_control_error": float(err.mean()), "J_over_Jstar": float((scores["energy"] / j_star).mean()),
+               "energy": float(scores["energy"].mean()), "target_loss": float(scores["target_loss"].mean())}
+        rounds.append(row)
+        if progress:
+            print(f"[linear-check {variant}] round {round_index}: J/J* {row['J_over_Jstar']:.3f}, rel. error "
+                  f"{row['relative_control_error']:.3g}, target loss {row['target_loss']:.3g}", file=sys.stderr, flush=True)
+
+    model.fit(data, on_round=record)
+    return rounds
+
+
 def linear_check(system: dynamics.LinearSystem, out: Path, command: str, preset: str = "cpu", seed: int = 0,
                  n_tasks: int | None = None, train_size: int | None = None, variants: tuple[str, ...] = ("sedc", "sedc-linear"),
-                 progress: Callable[[str], None] | None = print) -> dict[str, Any]:
+                 progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1) -> dict[str, Any]:
     """SEDC's controls and DMD's linear mode O1 against the analytic minimum-energy control.
 
     On a `LinearSystem` the exact optimum ``u*`` (`classical.MinimumEnergy`, ZOH-exact) and its
@@ -227,15 +260,14 @@ def linear_check(system: dynamics.LinearSystem, out: Path, command: str, preset:
     * the energy ratio ``J / J*``,
     * the re-simulated target loss.
 
-    Variants: ``sedc`` (O1 + O2) and ``sedc-linear`` (O1 only), both with GSF.
+    Variants: ``sedc`` (O1 + O2) and ``sedc-linear`` (O1 only), both with GSF; with
+    ``jobs > 1`` they train side by side in worker processes of ``threads`` torch threads
+    (the same numbers as one process). Progress lines go to standard error.
     """
     import classical
-    import sedc
 
     if not isinstance(system, dynamics.LinearSystem):
         raise ValueError(f"linear-check needs a LinearSystem (e.g. oscillator, rank_deficient); got {system.name!r}")
-    from dynamics.metrics import evaluate
-
     n_tasks = n_tasks or TASKS[preset]
     y0, yf = system.tasks(n_tasks, seed=seed)
     star = classical.MinimumEnergy(system).plan(y0, yf).u
@@ -244,22 +276,18 @@ def linear_check(system: dynamics.LinearSystem, out: Path, command: str, preset:
     table: dict[str, Any] = {"experiment": "linear-check", "command": command, "system": system.name, "params": system.params,
                              "preset": preset, "seed": seed, "n_tasks": n_tasks, "train_size": len(data),
                              "min_energy": {"energy": float(j_star.mean())}, "variants": {}}
-    for variant in variants:
-        model = sedc.from_name(variant, system, preset=preset, seed=seed)
-        rounds: list[dict[str, float]] = []
+    args = [(system, v, data, y0, yf, star, j_star, preset, seed, progress is not None) for v in variants]
+    if jobs == 1:
+        rounds = [_linear_variant(*a) for a in args]
+    else:
+        from .harness import _worker_init
 
-        def record(round_index: int, m: Any, _rounds: list = rounds, _v: str = variant) -> None:
-            u = m.plan(y0, yf).u
-            scores = evaluate(system, y0, yf, u)
-            err = np.linalg.norm((u - star).reshape(n_tasks, -1), axis=1) / np.linalg.norm(star.reshape(n_tasks, -1), axis=1)
-            row = {"round": round_index, "relative_control_error": float(err.mean()), "J_over_Jstar": float((scores["energy"] / j_star).mean()),
-                   "energy": float(scores["energy"].mean()), "target_loss": float(scores["target_loss"].mean())}
-            _rounds.append(row)
-            if progress:
-                progress(f"[linear-check {_v}] round {round_index}: J/J* {row['J_over_Jstar']:.3f}, rel. error {row['relative_control_error']:.3g}, target loss {row['target_loss']:.3g}")
-
-        model.fit(data, on_round=record)
-        table["variants"][variant] = {"rounds": rounds}
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(jobs, len(args)), mp_context=ctx, initializer=_worker_init,
+                                 initargs=(threads,)) as pool:
+            rounds = list(pool.map(_linear_variant, *zip(*args)))
+    for variant, r in zip(variants, rounds):
+        table["variants"][variant] = {"rounds": r}
     write_json(out / "results.json", table)
     write_text(out / "results.md", linear_check_markdown(table))
     xs = [r["round"] for r in table["variants"][variants[0]]["rounds"]]

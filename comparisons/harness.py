@@ -10,15 +10,25 @@ standard error across seeds.
 A method that raises, returns controls of the wrong shape or non-finite values, or whose
 re-simulation diverges, is recorded with a ``status`` sentence and no numbers; the other
 methods still run.
+
+``compare(..., jobs=N)`` trains and plans the methods in N worker processes (spawned, each with
+``threads`` torch threads). The unit of work is a group of methods that share one training
+(``sedc`` with ``sedc-cl``), so sharing still holds; every method gets exactly the data, tasks
+and seed it would get in one process, and its controls are the same (same seeds, one torch
+thread each). Methods added at run time with `methods.register` are not known to a fresh
+process and run in the calling process after the workers.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import multiprocessing
 import os
+import sys
 import time
 import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -228,6 +238,8 @@ def compare(
     progress: Callable[[str], None] | None = print,
     data_transform: Callable[[dynamics.Trajectories, int], dynamics.Trajectories] | None = None,
     plots: bool = True,
+    jobs: int = 1,
+    threads: int = 1,
 ) -> Comparison:
     """Train every method on ``system.dataset(train_size, seed)`` and score it on the tasks.
 
@@ -237,7 +249,13 @@ def compare(
     `run_method`). ``data_transform(data, seed)`` may alter the
     training data (observation noise, say) before every method sees it. With ``out`` the run
     writes results.json, results.md, controls/<method>.npz and the PNG plots there.
+    ``jobs > 1`` runs the methods in that many worker processes with ``threads`` torch threads
+    each (see the module docstring); the results are those of ``jobs = 1``.
     """
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ValueError(f"jobs must be a positive int; got {jobs!r}")
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be a positive int; got {threads!r}")
     system.check_states(y0, "y0")
     system.check_states(yf, "yf")
     if y0.shape != yf.shape:
@@ -249,15 +267,24 @@ def compare(
         data = system.dataset(train_size, seed=seed)
         if data_transform is not None:
             data = data_transform(data, seed)
-        trained: dict[str, tuple[Any, float, str]] = {}  # models that planning-only variants share
-        for name in names:
-            if progress:
-                progress(f"[{system.name} seed {seed}] {name} ...")
-            r = run_method(name, system, data, y0, yf, preset=preset, seed=seed, trained=trained)
-            results[name].append(r)
+        def report(r: MethodResult, _seed: int = seed) -> None:
             if progress:
                 tl = f"target loss {r.target_loss.mean():.3g}, energy {r.energy.mean():.3g}, " if r.ok else ""
-                progress(f"[{system.name} seed {seed}] {name}: {tl}train {r.train_seconds:.1f}s, plan {r.plan_seconds:.2f}s, {r.status}")
+                progress(f"[{system.name} seed {_seed}] {r.name}: {tl}train {r.train_seconds:.1f}s, plan {r.plan_seconds:.2f}s, {r.status}")
+
+        if jobs == 1:
+            trained: dict[str, tuple[Any, float, str]] = {}  # models that planning-only variants share
+            for name in names:
+                if progress:
+                    progress(f"[{system.name} seed {seed}] {name} ...")
+                r = run_method(name, system, data, y0, yf, preset=preset, seed=seed, trained=trained)
+                results[name].append(r)
+                report(r)
+        else:
+            done = _run_parallel(system, names, data, y0, yf, preset, seed, jobs, threads, report,
+                                 (lambda msg: progress(f"[{system.name} seed {seed}] {msg}")) if progress else None)
+            for name in names:
+                results[name].append(done[name])
     summary = {
         "system": system.name,
         "params": system.params,
@@ -271,6 +298,76 @@ def compare(
     if out is not None:
         write_outputs(comp, Path(out), plots=plots)
     return comp
+
+
+def _groups(system: dynamics.ControlSystem, names: list[str], preset: str, seed: int) -> list[list[str]]:
+    """Methods grouped by shared training (`run_method`'s ``training_key``), in first-seen order."""
+    keyed: dict[str, list[str]] = {}
+    groups: list[list[str]] = []
+    for name in names:
+        try:
+            ctrl = registry.build(name, system, preset, seed)
+            key = ctrl.training_key() if hasattr(ctrl, "training_key") else None
+        except Exception:  # the failure is reported when the method runs
+            key = None
+        if key is None:
+            groups.append([name])
+        elif key in keyed:
+            keyed[key].append(name)
+        else:
+            keyed[key] = [name]
+            groups.append(keyed[key])
+    return groups
+
+
+def _worker_init(threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
+
+
+def _run_group(system: dynamics.ControlSystem, names: list[str], data: dynamics.Trajectories, y0: np.ndarray,
+               yf: np.ndarray, preset: str, seed: int, announce: str | None) -> list[MethodResult]:
+    """Worker: the methods of one group in order, sharing their training."""
+    trained: dict[str, tuple[Any, float, str]] = {}
+    out = []
+    for name in names:
+        if announce is not None:
+            print(f"{announce} {name} ...", file=sys.stderr, flush=True)
+        out.append(run_method(name, system, data, y0, yf, preset=preset, seed=seed, trained=trained))
+    return out
+
+
+def _run_parallel(system: dynamics.ControlSystem, names: list[str], data: dynamics.Trajectories, y0: np.ndarray,
+                  yf: np.ndarray, preset: str, seed: int, jobs: int, threads: int,
+                  report: Callable[[MethodResult], None], progress: Callable[[str], None] | None) -> dict[str, MethodResult]:
+    """`compare`'s ``jobs > 1`` path: groups in worker processes, run-time registrations here.
+    Diffusion models (the longest trainings) are submitted first."""
+    reg = registry.registry()
+    builtin = [n for n in names if reg[n].family != "extra"]
+    extra = [n for n in names if reg[n].family == "extra"]
+    groups = sorted(_groups(system, builtin, preset, seed), key=lambda g: reg[g[0]].family != "diffusion")
+    done: dict[str, MethodResult] = {}
+    announce = f"[{system.name} seed {seed}]" if progress else None
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(jobs, max(len(groups), 1)), mp_context=ctx,
+                             initializer=_worker_init, initargs=(threads,)) as pool:
+        futures = {pool.submit(_run_group, system, g, data, y0, yf, preset, seed, announce): g for g in groups}
+        for fut in as_completed(futures):
+            try:
+                rs = fut.result()
+            except Exception as exc:  # a worker that dies (memory, signal) fails its group only
+                rs = [MethodResult(n, f"failed: worker process: {type(exc).__name__}: {exc}") for n in futures[fut]]
+            for r in rs:
+                done[r.name] = r
+                report(r)
+    trained: dict[str, tuple[Any, float, str]] = {}
+    for name in extra:
+        if progress:
+            progress(f"{name} ...")
+        done[name] = run_method(name, system, data, y0, yf, preset=preset, seed=seed, trained=trained)
+        report(done[name])
+    return done
 
 
 def write_outputs(comp: Comparison, out: Path, plots: bool = True) -> None:

@@ -34,7 +34,8 @@ def _ratio(ours: float | None, theirs: float | None) -> str:
     return f"{ours / theirs:.2g}×"
 
 
-def _main_section(out: Path, preset: str, seeds: list[int], n_tasks: int, progress: Any) -> tuple[str, dict[str, Any]]:
+def _main_section(out: Path, preset: str, seeds: list[int], n_tasks: int, progress: Any, jobs: int = 1,
+                  threads: int = 1) -> tuple[str, dict[str, Any]]:
     lines = ["## Main comparison", ""]
     summaries: dict[str, Any] = {}
     for name in MAIN_SYSTEMS:
@@ -42,7 +43,8 @@ def _main_section(out: Path, preset: str, seeds: list[int], n_tasks: int, progre
         methods = registry.resolve("all", system)
         y0, yf = system.tasks(n_tasks, seed=seeds[0])
         size = experiments.default_train_size(system, preset)
-        comp = compare(system, methods, size, y0, yf, seeds=seeds, preset=preset, out=out / name, progress=progress)
+        comp = compare(system, methods, size, y0, yf, seeds=seeds, preset=preset, out=out / name, progress=progress,
+                       jobs=jobs, threads=threads)
         summaries[name] = comp.summary
         cmd = f"python -m comparisons compare --system {name} --methods all --preset {preset} --seeds {','.join(map(str, seeds))} --tasks {n_tasks} --train-size {size}"
         lines += [f"### {name}", "", f"Command: `{cmd}`", "",
@@ -100,8 +102,10 @@ def _grid_with_paper(table: dict[str, Any], ref: Callable[[str, str], float | No
 
 
 def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
-           sections: tuple[str, ...] = SECTIONS, progress: Callable[[str], None] | None = print) -> Path:
-    """Regenerate ``out`` from scratch (the folder is emptied first) and return the page's path."""
+           sections: tuple[str, ...] = SECTIONS, progress: Callable[[str], None] | None = print, jobs: int = 1,
+           threads: int = 1) -> Path:
+    """Regenerate ``out`` from scratch (the folder is emptied first) and return the page's path;
+    ``jobs`` worker processes of ``threads`` torch threads run each comparison's methods."""
     out = Path(out)
     unknown = sorted(set(sections) - set(SECTIONS))
     if unknown:
@@ -118,11 +122,11 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
     timings: dict[str, float] = {}
     summaries: dict[str, Any] = {}
     start_all = time.perf_counter()
-    kw = dict(preset=preset, seeds=seeds, n_tasks=n_tasks, progress=progress)
+    kw = dict(preset=preset, seeds=seeds, n_tasks=n_tasks, progress=progress, jobs=jobs, threads=threads)
     for section in sections:
         start = time.perf_counter()
         if section == "main":
-            text, summaries = _main_section(out / "main", preset, seeds, n_tasks, progress)
+            text, summaries = _main_section(out / "main", preset, seeds, n_tasks, progress, jobs, threads)
             parts.append(text)
         elif section == "sweep":
             system = dynamics.make("kuramoto")
@@ -148,7 +152,8 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
             methods = ["sedc", "sedc-no-dsd"] + (["min-energy"] if isinstance(system, dynamics.LinearSystem) else ["oracle"])
             size = experiments.default_train_size(system, preset)
             y0, yf = system.tasks(n_tasks, seed=seeds[0])
-            comp = compare(system, methods, size, y0, yf, seeds=seeds, preset=preset, out=out / section, progress=progress)
+            comp = compare(system, methods, size, y0, yf, seeds=seeds, preset=preset, out=out / section, progress=progress,
+                           jobs=jobs, threads=threads)
             ms = comp.summary["methods"]
             claim = paper.CLAIMS[name]
             cut = ""

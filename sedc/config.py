@@ -68,6 +68,8 @@ class SEDCConfig:
     """Energy-guidance step lambda at planning; J enters divided by the training data's mean energy, so lambda is dimensionless."""
     guidance_steps: int = 2
     """Gradient steps on the clean-trajectory estimate per diffusion step (eq. 5 of sedc.diffusion), each with backtracking."""
+    guidance_final_steps: int = 0
+    """Gradient steps of eq. 5 at the last diffusion step k = 0, where no later denoising pulls the plan back; 0 means guidance_steps."""
     gsf_rounds: int = 3
     """Rounds R of guided self-finetuning (0 disables GSF)."""
     gsf_samples: int = 500
@@ -104,7 +106,7 @@ class SEDCConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive int; got {v!r}")
-        for name in ("train_steps", "inverse_steps", "gsf_rounds", "gsf_max_steps", "dmd_width"):
+        for name in ("train_steps", "inverse_steps", "gsf_rounds", "gsf_max_steps", "dmd_width", "guidance_final_steps"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"{name} must be a non-negative int; got {v!r}")
@@ -169,12 +171,12 @@ PRESETS: dict[str, dict[str, Any]] = {
     "cpu": dict(
         unet_base=16, diffusion_steps=50, inverse_hidden=256, inverse_layers=3, train_steps=2500,
         inverse_steps=3000, inverse_batch=2048, batch_size=64, learning_rate=2e-3, guidance_scale=1.0,
-        guidance_steps=4, gsf_rounds=3, gsf_samples=300, gsf_guidance_scale=1.0, gsf_max_steps=400,
+        guidance_steps=4, guidance_final_steps=32, gsf_rounds=3, gsf_samples=300, gsf_guidance_scale=1.0, gsf_max_steps=400,
         gsf_eval_every=100, gsf_patience=2,
     ),
     "paper": dict(
         unet_base=64, diffusion_steps=128, inverse_hidden=512, inverse_layers=4, train_steps=100_000,
-        inverse_steps=50_000, inverse_batch=8192, guidance_steps=4,
+        inverse_steps=50_000, inverse_batch=8192, guidance_steps=4, guidance_final_steps=32,
         batch_size=256, learning_rate=2e-4, gsf_rounds=5, gsf_samples=2000, gsf_max_steps=20_000,
         gsf_eval_every=500, gsf_patience=5, gsf_learning_rate=1e-4,
     ),

@@ -12,7 +12,10 @@ Equations (k = 1..K in the paper, 0..K-1 as array indices here):
   cost, x̂0 ← x̂0 − λ ∇_{x̂0} J(x̂0), each with per-sample backtracking (λ halved, at most 8
   times, until J does not increase), before entering eq. (3). In the mean this reads
   μ ← μ − λ c_k ∇_{x̂0} J with c_k = √ᾱ_{k−1} β_k / (1 − ᾱ_k) the x̂0 coefficient of eq. (3)
-  (c_0 = 1, so the last step is guided too). The textbook form μ ← μ − λ Σ_k ∇_{x^k} J
+  (c_0 = 1, so the last step is guided too). The last step (k = 0) may take more steps,
+  ``final_guidance_steps``: no later denoising step pulls its result back towards the data,
+  and steepest descent on an energy summed along the horizon converges slowly in its smooth
+  (low-frequency) directions, so a few extra steps there buy most of the remaining decrease. The textbook form μ ← μ − λ Σ_k ∇_{x^k} J
   differentiates through the denoiser, whose Jacobian is small for a denoiser that leans on
   its condition (DMD), and Σ_0 = 0 leaves the final prediction unguided: on kuramoto it cut
   the energy by 13 % at its best λ and diverged beyond; the x̂0 form reaches the
@@ -116,6 +119,7 @@ def p_sample_loop(
     cost: Cost | None = None,
     guidance_scale: float = 0.0,
     guidance_steps: int = 1,
+    final_guidance_steps: int | None = None,
     device: str | torch.device = "cpu",
     progress: bool = False,
     init: torch.Tensor | None = None,
@@ -139,6 +143,8 @@ def p_sample_loop(
         λ in eq. (5); 0 switches guidance off.
     guidance_steps : int
         Gradient steps of eq. (5) per diffusion step.
+    final_guidance_steps : int or None
+        Gradient steps of eq. (5) at the last step k = 0; None: ``guidance_steps``.
     init, start_step : (B, L, D) tensor and int, or both None
         Partial reverse process (SDEdit-style, RDM's "replan with future context"): start from
         x^s = q_sample(init, s, z), eq. (2), with z drawn from ``generator``, and run the steps
@@ -163,7 +169,8 @@ def p_sample_loop(
         with torch.no_grad():
             x0_hat = condition(denoise(x, kk))  # network's clean trajectory, inpainted
         if guided:
-            x0_hat = guide(x0_hat, cost, guidance_scale, guidance_steps, condition)  # eq. (5)
+            n = guidance_steps if k > 0 or final_guidance_steps is None else final_guidance_steps
+            x0_hat = guide(x0_hat, cost, guidance_scale, n, condition)  # eq. (5)
         mean, variance = schedule.posterior(x0_hat, x, k)  # eqs. (3), (4)
         noise = torch.randn(shape, generator=generator, device=device) if k > 0 else torch.zeros_like(x)
         x = condition(mean + math.sqrt(variance) * noise)  # eq. (6), then inpainting

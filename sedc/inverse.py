@@ -185,13 +185,22 @@ class InverseDynamics(nn.Module):
         return self._out(feats, self.trunk(feats), u)
 
     def forward(self, feats: torch.Tensor) -> torch.Tensor:
-        """Controls filled component by component: ``(…, F) -> (…, M)``."""
+        """Controls filled component by component: ``(…, F) -> (…, M)``.
+
+        ``ar1([h, u])`` splits as ``W_h h + W_u u + b``: the trunk part is computed once and
+        only the small ``W_u u`` term is redone for each of the M components."""
         h = self.trunk(feats)
-        if self.ar1 is None:
-            return self.linear(feats) + self.head(h)
         base = self.linear(feats) + self.head(h)
+        if self.ar1 is None:
+            return base
+        W = self.ar1.weight * self.ar1.mask
+        nh = h.shape[-1]
+        pre = F.linear(h, W[:, :nh], self.ar1.bias)
+        W_u = W[:, nh:]
         u = torch.zeros(*feats.shape[:-1], self.M, dtype=feats.dtype, device=feats.device)
         for m in range(self.M):
+            out_m = F.linear(F.relu(pre + F.linear(u, W_u)), self.ar2.weight[m : m + 1] * self.ar2.mask[m : m + 1],
+                             self.ar2.bias[m : m + 1])
             u = u.clone()
-            u[..., m] = base[..., m] + self.ar2(F.relu(self.ar1(torch.cat([h, u], dim=-1))))[..., m]
+            u[..., m] = base[..., m] + out_m[..., 0]
         return u

@@ -21,7 +21,12 @@ not compound. Joint diffusion (``dsd=False``) reads the controls from the genera
 GSF: for each of R rounds, draw start/target pairs (y_0, y_T) of pool trajectories, sample with
 guidance, recover controls, simulate them in the true system, add the simulated (y, u) to the
 pool (all of them, or those the filter accepts) and fine-tune until the validation loss stops
-improving; energy and target loss of each round go to ``history``.
+improving; energy and target loss of each round go to ``history``. Fine-tuning batches mix the
+whole pool with the self-generated trajectories (share ``gsf_new_fraction``), and the
+validation set is mixed in the same proportion: the held-out self-generated trajectories of
+every round so far plus the matching number of held-out data trajectories. Validating on the
+data's trajectories alone would reject every step towards the guided (lower-energy)
+distribution, which is the point of GSF.
 """
 
 from __future__ import annotations
@@ -410,7 +415,7 @@ class SEDC:
              on_round: Callable[[int, "SEDC"], None] | None = None) -> None:
         """Guided self-finetuning rounds (see the module docstring)."""
         cfg = self.config
-        pool, new, val_pool = train, None, val
+        pool, new, new_val = train, None, None
         rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(12,)))
         for r in range(cfg.gsf_rounds):
             t0 = time.perf_counter()
@@ -433,7 +438,10 @@ class SEDC:
                 fresh_val, fresh_train = fresh[np.sort(order[:n_val])], fresh[np.sort(order[n_val:])]
                 pool = pool.concat(fresh_train)
                 new = fresh_train if new is None else new.concat(fresh_train)
-                val_pool = val_pool.concat(fresh_val)
+                new_val = fresh_val if new_val is None else new_val.concat(fresh_val)
+                f = cfg.gsf_new_fraction
+                n_old = len(val) if f == 0 else min(len(val), int(round(len(new_val) * (1 - f) / f)))
+                val_pool = new_val.concat(val[np.arange(n_old)]) if n_old else new_val
                 B = min(cfg.batch_size, len(pool))
                 n_new = int(round(cfg.gsf_new_fraction * B))
                 pool_now, new_now = pool, new
@@ -487,6 +495,7 @@ class SEDC:
                 cost=cost,
                 guidance_scale=guidance_scale,
                 guidance_steps=self.config.guidance_steps,
+                final_guidance_steps=self.config.guidance_final_steps or None,
                 device=self.device,
                 progress=not self.config.quiet,
             ))

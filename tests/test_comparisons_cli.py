@@ -102,6 +102,10 @@ def test_linear_check(tmp_path) -> None:
     for r in rounds:
         assert np.isfinite(r["relative_control_error"]) and np.isfinite(r["target_loss"])
     _check_png(tmp_path / "l" / "linear_check.png")
+    # the two variants side by side in worker processes: the same table
+    _run(["linear-check", "--preset", "smoke", "--tasks", "3", "--jobs", "2", "--out", str(tmp_path / "l2")])
+    table2 = json.loads((tmp_path / "l2" / "results.json").read_text())
+    assert table2["variants"] == table["variants"]
 
 
 def test_linear_check_refuses_nonlinear_system(capsys) -> None:

@@ -140,3 +140,24 @@ def test_plots_are_png_with_labelled_axes(stand_ins, tmp_path) -> None:
         axes = _png_axes(tmp_path / name)
         assert axes and all(a["xlabel"] and a["ylabel"] for a in axes)
         assert any(a["title"] for a in axes)
+
+
+def test_parallel_jobs_give_the_results_of_one_process(stand_ins) -> None:
+    """``jobs=2``: built-in methods run in two spawned workers (``sedc`` and ``sedc-cl`` still
+    share one training), run-time registrations in this process; every control and score equals
+    the one-process run."""
+    system = dynamics.make("rank_deficient")
+    y0, yf = system.tasks(3, seed=0)
+    names = ["sedc", "sedc-cl", "min-energy", "const", "fails"]
+    one = harness.compare(system, names, 40, y0, yf, preset="smoke", progress=None)
+    two = harness.compare(system, names, 40, y0, yf, preset="smoke", progress=None, jobs=2, threads=1)
+    assert list(two.summary["methods"]) == names
+    for name in names:
+        a, b = one.results[name][0], two.results[name][0]
+        assert a.status == b.status
+        if a.ok:
+            np.testing.assert_array_equal(a.u, b.u)
+            np.testing.assert_array_equal(a.target_loss, b.target_loss)
+    assert two.summary["methods"]["sedc-cl"]["shared_training"] == "sedc"
+    with pytest.raises(ValueError, match="jobs must be a positive int"):
+        harness.compare(system, names, 40, y0, yf, preset="smoke", progress=None, jobs=0)

@@ -181,6 +181,13 @@ def test_p_sample_loop_inpaints_exactly_and_guides() -> None:
         assert torch.equal(x[:, 0], start) and torch.equal(x[:, -1], end)
         runs[lam] = x
     assert cost(runs[5.0]) < cost(runs[0.0])
+    # more descent steps at k = 0 only lower the final cost (same noise, same path until then)
+    final = {}
+    for n in (1, 3, 12):
+        g = torch.Generator().manual_seed(3)
+        final[n] = cost(p_sample_loop(denoise, s, (1, 9, 2), g, condition, cost, 0.05, guidance_steps=1,
+                                      final_guidance_steps=n))
+    assert final[12] < final[3] < final[1]
 
 
 # ---------------------------------------------------------------------- the controller
