@@ -187,8 +187,9 @@ class InverseDynamics(nn.Module):
     def forward(self, feats: torch.Tensor) -> torch.Tensor:
         """Controls filled component by component: ``(…, F) -> (…, M)``.
 
-        ``ar1([h, u])`` splits as ``W_h h + W_u u + b``: the trunk part is computed once and
-        only the small ``W_u u`` term is redone for each of the M components."""
+        The first AR layer's pre-activation is ``W_h h + b + Σ_{j<m} W_u[:, j] u_j`` when
+        component m is filled (the mask zeroes what m may not see), so it is built up by one
+        rank-one update per component: O(M · hidden) work per row instead of O(M² · hidden)."""
         h = self.trunk(feats)
         base = self.linear(feats) + self.head(h)
         if self.ar1 is None:
@@ -197,10 +198,11 @@ class InverseDynamics(nn.Module):
         nh = h.shape[-1]
         pre = F.linear(h, W[:, :nh], self.ar1.bias)
         W_u = W[:, nh:]
-        u = torch.zeros(*feats.shape[:-1], self.M, dtype=feats.dtype, device=feats.device)
+        W2 = self.ar2.weight * self.ar2.mask
+        cols = []
         for m in range(self.M):
-            out_m = F.linear(F.relu(pre + F.linear(u, W_u)), self.ar2.weight[m : m + 1] * self.ar2.mask[m : m + 1],
-                             self.ar2.bias[m : m + 1])
-            u = u.clone()
-            u[..., m] = base[..., m] + out_m[..., 0]
-        return u
+            u_m = base[..., m] + F.relu(pre) @ W2[m] + self.ar2.bias[m]
+            cols.append(u_m)
+            if m + 1 < self.M:
+                pre = pre + u_m[..., None] * W_u[:, m]
+        return torch.stack(cols, dim=-1)
