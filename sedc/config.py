@@ -69,7 +69,7 @@ class SEDCConfig:
     guidance_steps: int = 2
     """Gradient steps on the clean-trajectory estimate per diffusion step (eq. 5 of sedc.diffusion), each with backtracking."""
     guidance_final_steps: int = 0
-    """Gradient steps of eq. 5 at the last diffusion step k = 0, where no later denoising pulls the plan back; 0 means guidance_steps."""
+    """Gradient steps of eq. 5 at the last diffusion step k = 0, where no later denoising pulls the plan back; 0 means guidance_steps. Used only when the system has at least as many controls as states (`SEDC.final_guidance_steps` says why)."""
     gsf_rounds: int = 3
     """Rounds R of guided self-finetuning (0 disables GSF)."""
     gsf_samples: int = 500

@@ -470,6 +470,21 @@ class SEDC:
         networks here (`sedc.DiffPhyCon`'s prior reweighting)."""
         return lambda x, k: self.denoiser(x, k, cond)
 
+    @property
+    def final_guidance_steps(self) -> int | None:
+        """Guidance steps at the last diffusion step: ``guidance_final_steps`` when the system has
+        at least as many controls as states (M ≥ N), else None (= ``guidance_steps``).
+
+        With M ≥ N the controls can connect any two consecutive states, so the inverse model
+        is meaningful wherever guidance moves the plan. With M < N the plan must stay on states
+        the controls can connect, which only the denoiser enforces; descent steps after the
+        last denoising leave that set and trade the target for energy the plant never saves
+        (oscillator, N = 2, M = 1, open loop: 0 / 8 / 32 extra steps gave target loss 3.1e-4 /
+        8.4e-4 / 7.5e-3 at J/J* 1.57 / 1.14 / 0.50)."""
+        if not self.config.guidance_final_steps or self.system.control_dim < self.system.state_dim:
+            return None
+        return self.config.guidance_final_steps
+
     def sample(self, y0: np.ndarray, yf: np.ndarray, guidance_scale: float, seed: int) -> torch.Tensor:
         """Generated trajectories ``x (B, T+1, D)`` (standardized) for tasks ``(B, N)`` each."""
         gen = torch.Generator(device=self.device).manual_seed(int(seed))
@@ -495,7 +510,7 @@ class SEDC:
                 cost=cost,
                 guidance_scale=guidance_scale,
                 guidance_steps=self.config.guidance_steps,
-                final_guidance_steps=self.config.guidance_final_steps or None,
+                final_guidance_steps=self.final_guidance_steps,
                 device=self.device,
                 progress=not self.config.quiet,
             ))

@@ -306,7 +306,7 @@ class RDM(SEDC):
             out.append(p_sample_loop(
                 denoise=self._denoise_fn(cond), schedule=self.schedule, shape=tuple(known.shape), generator=gen,
                 condition=condition, cost=cost, guidance_scale=guidance_scale, guidance_steps=self.config.guidance_steps,
-                final_guidance_steps=self.config.guidance_final_steps or None,
+                final_guidance_steps=self.final_guidance_steps,
                 device=self.device, init=None if start_step is None else known, start_step=start_step,
             ))
         self.denoiser.train()
