@@ -472,18 +472,41 @@ class SEDC:
 
     @property
     def final_guidance_steps(self) -> int | None:
-        """Guidance steps at the last diffusion step: ``guidance_final_steps`` when the system has
-        at least as many controls as states (M ≥ N), else None (= ``guidance_steps``).
+        """Guidance steps at the last diffusion step: ``guidance_final_steps`` when the controls
+        act on every state direction (`fully_actuated`), else None (= ``guidance_steps``).
 
-        With M ≥ N the controls can connect any two consecutive states, so the inverse model
-        is meaningful wherever guidance moves the plan. With M < N the plan must stay on states
-        the controls can connect, which only the denoiser enforces; descent steps after the
-        last denoising leave that set and trade the target for energy the plant never saves
-        (oscillator, N = 2, M = 1, open loop: 0 / 8 / 32 extra steps gave target loss 3.1e-4 /
-        8.4e-4 / 7.5e-3 at J/J* 1.57 / 1.14 / 0.50)."""
-        if not self.config.guidance_final_steps or self.system.control_dim < self.system.state_dim:
+        Fully actuated, the controls connect any two nearby consecutive states, so the inverse
+        model is meaningful wherever guidance moves the plan. Otherwise the plan must stay on
+        states the controls can connect, which only the denoiser enforces; descent steps after
+        the last denoising leave that set and trade the target for energy the plant never
+        saves (oscillator, N = 2, M = 1, open loop: 0 / 8 / 32 extra steps gave target loss
+        3.1e-4 / 8.4e-4 / 7.5e-3 at J/J* 1.57 / 1.14 / 0.50)."""
+        if not self.config.guidance_final_steps or not self.fully_actuated:
             return None
         return self.config.guidance_final_steps
+
+    @property
+    def fully_actuated(self) -> bool:
+        """Whether the one-step input Jacobian ``∂y_{t+1}/∂u_t`` (N × M, central differences,
+        ε = 1e-4, float64) has rank N at the first transitions of the card's own random-control
+        data, ``system.dataset(4, seed=0)``, i.e. ``σ_min / σ_max > 1e-6`` at all four (kuramoto
+        0.82, burgers 0.012; rank_deficient 1e-18; M < N is never fully actuated)."""
+        if getattr(self, "_actuated", None) is None:
+            N, M = self.N, self.M
+            if M < N:
+                self._actuated = False
+            else:
+                d = self.system.dataset(4, seed=0)
+                y, u, eps = d.y[:, 0], d.u[:, 0], 1e-4
+                Y = np.repeat(y, 2 * M, axis=0)
+                U = np.repeat(u, 2 * M, axis=0).reshape(4, M, 2, M)
+                for j in range(M):
+                    U[:, j, 0, j] += eps
+                    U[:, j, 1, j] -= eps
+                out = self.system.step(Y, U.reshape(-1, M)).reshape(4, M, 2, N)
+                sv = np.linalg.svd((out[:, :, 0] - out[:, :, 1]) / (2 * eps), compute_uv=False)
+                self._actuated = bool(np.all(sv[:, -1] > 1e-6 * sv[:, 0]))
+        return self._actuated
 
     def sample(self, y0: np.ndarray, yf: np.ndarray, guidance_scale: float, seed: int) -> torch.Tensor:
         """Generated trajectories ``x (B, T+1, D)`` (standardized) for tasks ``(B, N)`` each."""

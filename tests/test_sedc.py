@@ -412,3 +412,11 @@ def test_adopt_shares_training_between_planning_variants(model, lin, tasks) -> N
     assert other.training_key() != model.training_key()
     with pytest.raises(ValueError, match="training_key"):
         other.adopt(model)
+
+
+def test_final_guidance_steps_only_where_the_controls_act_on_every_state() -> None:
+    assert sedc.SEDC(dynamics.make("kuramoto"), preset="cpu").final_guidance_steps == 32  # M = N
+    assert sedc.SEDC(dynamics.make("oscillator"), preset="cpu").final_guidance_steps is None  # M < N
+    rd = sedc.SEDC(dynamics.make("rank_deficient"), preset="cpu")  # M = N, but B has rank 1
+    assert not rd.fully_actuated and rd.final_guidance_steps is None
+    assert sedc.SEDC(dynamics.make("kuramoto"), preset="cpu", guidance_final_steps=0).final_guidance_steps is None
