@@ -14,6 +14,7 @@ Parts (select any on the command line; default: all):
 
     python bench/sedc.py kuramoto --save runs/bench            # model in runs/bench/kuramoto
     python bench/sedc.py kuramoto --load runs/bench --guidance 2 --guidance 4
+    python bench/sedc.py kuramoto --load runs/bench --set guidance_final_steps=64   # re-plan only
     python bench/sedc.py rank_deficient nonaffine --train-size 2000
     python bench/sedc.py pendulum --set train_steps=1500 --set gsf_rounds=1
 """
@@ -21,6 +22,7 @@ Parts (select any on the command line; default: all):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -68,7 +70,10 @@ def _obtain(name: str, args: argparse.Namespace) -> tuple[sedc.SEDC, float]:
     if args.load:
         folder = os.path.join(args.load, name)
         print(f"{name}: model loaded from {folder}")
-        return sedc.SEDC.load(folder), float("nan")
+        model = sedc.SEDC.load(folder)
+        if args.overrides:  # planning settings only: the weights stay as trained
+            model.config = dataclasses.replace(model.config, **args.overrides)
+        return model, float("nan")
     model, seconds = _train(dynamics.make(name), args.train_size, args.seed, **args.overrides)
     if args.save:
         model.save(os.path.join(args.save, name))

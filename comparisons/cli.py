@@ -57,9 +57,9 @@ def _common(p: argparse.ArgumentParser, out: str) -> None:
                    help="torch CPU threads per process (default: 1 with preset smoke, whose tiny networks run fastest "
                         "on one thread, or with --jobs > 1; else min(4, CPU count))")
     p.add_argument("--jobs", type=int, default=1,
-                   help="worker processes that train and plan the methods side by side (default 1; on a machine with "
-                        "C cores, --jobs C runs about C times faster than one process: small networks gain little "
-                        "from more threads)")
+                   help="worker processes that train and plan the methods side by side, with the results of "
+                        "--jobs 1 (default 1; kuramoto --methods all --preset cpu on two cores: 31 min with --jobs 2, "
+                        "the methods' own times add up to 60)")
 
 
 def _system_args(p: argparse.ArgumentParser, default: str | None) -> None:

@@ -11,9 +11,7 @@ card without one) with preset ``paper``, 5 000 with ``cpu`` and 100 with ``smoke
 
 from __future__ import annotations
 
-import multiprocessing
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -22,7 +20,7 @@ import numpy as np
 
 import dynamics
 
-from .harness import compare, fmt, write_json, write_text
+from .harness import compare, fmt, worker_pool, write_json, write_text
 from .plots import bar_plot, line_plot, save_figure
 
 PAPER_SIZE = 20_000
@@ -280,11 +278,7 @@ def linear_check(system: dynamics.LinearSystem, out: Path, command: str, preset:
     if jobs == 1:
         rounds = [_linear_variant(*a) for a in args]
     else:
-        from .harness import _worker_init
-
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(jobs, len(args)), mp_context=ctx, initializer=_worker_init,
-                                 initargs=(threads,)) as pool:
+        with worker_pool(min(jobs, len(args)), threads) as pool:
             rounds = list(pool.map(_linear_variant, *zip(*args)))
     for variant, r in zip(variants, rounds):
         table["variants"][variant] = {"rounds": r}

@@ -326,6 +326,13 @@ def _worker_init(threads: int) -> None:
     torch.set_num_threads(threads)
 
 
+def worker_pool(jobs: int, threads: int) -> ProcessPoolExecutor:
+    """``jobs`` spawned worker processes with ``threads`` torch threads each (spawn, not fork:
+    a forked torch process can deadlock on the parent's thread pool)."""
+    return ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_worker_init, initargs=(threads,))
+
+
 def _run_group(system: dynamics.ControlSystem, names: list[str], data: dynamics.Trajectories, y0: np.ndarray,
                yf: np.ndarray, preset: str, seed: int, announce: str | None) -> list[MethodResult]:
     """Worker: the methods of one group in order, sharing their training."""
@@ -349,9 +356,7 @@ def _run_parallel(system: dynamics.ControlSystem, names: list[str], data: dynami
     groups = sorted(_groups(system, builtin, preset, seed), key=lambda g: reg[g[0]].family != "diffusion")
     done: dict[str, MethodResult] = {}
     announce = f"[{system.name} seed {seed}]" if progress else None
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(jobs, max(len(groups), 1)), mp_context=ctx,
-                             initializer=_worker_init, initargs=(threads,)) as pool:
+    with worker_pool(min(jobs, max(len(groups), 1)), threads) as pool:
         futures = {pool.submit(_run_group, system, g, data, y0, yf, preset, seed, announce): g for g in groups}
         for fut in as_completed(futures):
             try:
