@@ -234,12 +234,16 @@ def _linear_variant(system: dynamics.LinearSystem, variant: str, data: dynamics.
         u = m.plan(y0, yf).u
         scores = evaluate(system, y0, yf, u)
         err = np.linalg.norm((u - star).reshape(n_tasks, -1), axis=1) / np.linalg.norm(star.reshape(n_tasks, -1), axis=1)
+        free = evaluate(system, y0, yf, m.plan(y0, yf, guidance_scale=0.0).u)  # the model's own distribution
         row = {"round": round_index, "relative_control_error": float(err.mean()), "J_over_Jstar": float((scores["energy"] / j_star).mean()),
-               "energy": float(scores["energy"].mean()), "target_loss": float(scores["target_loss"].mean())}
+               "energy": float(scores["energy"].mean()), "target_loss": float(scores["target_loss"].mean()),
+               "J_over_Jstar_unguided": float((free["energy"] / j_star).mean()),
+               "target_loss_unguided": float(free["target_loss"].mean())}
         rounds.append(row)
         if progress:
-            print(f"[linear-check {variant}] round {round_index}: J/J* {row['J_over_Jstar']:.3f}, rel. error "
-                  f"{row['relative_control_error']:.3g}, target loss {row['target_loss']:.3g}", file=sys.stderr, flush=True)
+            print(f"[linear-check {variant}] round {round_index}: J/J* {row['J_over_Jstar']:.4f} (unguided "
+                  f"{row['J_over_Jstar_unguided']:.4f}), rel. error {row['relative_control_error']:.3g}, target loss "
+                  f"{row['target_loss']:.3g}", file=sys.stderr, flush=True)
 
     model.fit(data, on_round=record)
     return rounds
@@ -256,7 +260,12 @@ def linear_check(system: dynamics.LinearSystem, out: Path, command: str, preset:
 
     * relative control error ``‖u − u*‖ / ‖u*‖`` (Frobenius norm over the horizon),
     * the energy ratio ``J / J*``,
-    * the re-simulated target loss.
+    * the re-simulated target loss,
+    * J/J* and target loss of the same model sampled without guidance (λ = 0): the model's own
+      distribution, which GSF fine-tunes towards the guided plans. With guidance, the
+      constraint projection and the final descent steps, the guided plans reach J* to a few
+      parts in 10⁴ already at round 0 on the oscillator, so GSF's progress shows in the
+      unguided column.
 
     Variants: ``sedc`` (O1 + O2) and ``sedc-linear`` (O1 only), both with GSF; with
     ``jobs > 1`` they train side by side in worker processes of ``threads`` torch threads
@@ -285,23 +294,29 @@ def linear_check(system: dynamics.LinearSystem, out: Path, command: str, preset:
     write_json(out / "results.json", table)
     write_text(out / "results.md", linear_check_markdown(table))
     xs = [r["round"] for r in table["variants"][variants[0]]["rounds"]]
-    line_plot(out / "linear_check.png", xs, {v: [r["J_over_Jstar"] for r in table["variants"][v]["rounds"]] for v in variants},
+    series = {}
+    for v in variants:
+        series[v] = [r["J_over_Jstar"] for r in table["variants"][v]["rounds"]]
+        series[f"{v}, unguided (λ = 0)"] = [r["J_over_Jstar_unguided"] for r in table["variants"][v]["rounds"]]
+    line_plot(out / "linear_check.png", xs, series,
               f"{system.name}: SEDC energy against the analytic minimum", "GSF round (0 = before fine-tuning)", "mean J / J*", logy=False)
     return table
 
 
 def linear_check_markdown(table: dict[str, Any]) -> str:
-    """Per variant and GSF round: relative control error, J/J*, energy and target loss."""
+    """Per variant and GSF round: relative control error, J/J*, energy and target loss, and J/J*
+    and target loss without guidance."""
     lines = [
         f"### linear-check on {table['system']}",
         "",
         f"Command: `{table['command']}` — preset {table['preset']}, seed {table['seed']}, {table['n_tasks']} tasks, "
         f"{table['train_size']} training trajectories. Minimum-energy J* (mean): {table['min_energy']['energy']:.4g}.",
         "",
-        "| variant | GSF round | ‖u − u*‖/‖u*‖ | J/J* | energy | target loss |",
-        "|---|---|---|---|---|---|",
+        "| variant | GSF round | ‖u − u*‖/‖u*‖ | J/J* | energy | target loss | J/J* unguided | target loss unguided |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for v, rec in table["variants"].items():
         for r in rec["rounds"]:
-            lines.append(f"| {v} | {r['round']} | {r['relative_control_error']:.3g} | {r['J_over_Jstar']:.3f} | {r['energy']:.4g} | {r['target_loss']:.3g} |")
+            lines.append(f"| {v} | {r['round']} | {r['relative_control_error']:.3g} | {r['J_over_Jstar']:.4f} | {r['energy']:.4g} | "
+                         f"{r['target_loss']:.3g} | {r['J_over_Jstar_unguided']:.4f} | {r['target_loss_unguided']:.3g} |")
     return "\n".join(lines) + "\n"

@@ -71,6 +71,10 @@ class ControlSystem(abc.ABC):
         1 for ODEs, so ``J = sum_t dt * dx * sum_i u_t[i]**2``.
     angular : tuple of int
         Indices of angle-valued state components (learned models embed them as sin/cos).
+    field : bool
+        True when state and control are one scalar field sampled on a uniform 1-D grid, state
+        and control component i at the same point, with zero boundary values (learned models
+        may then use convolutions over the grid, e.g. SEDC's inverse model).
     """
 
     name: ClassVar[str] = "system"
@@ -81,6 +85,7 @@ class ControlSystem(abc.ABC):
     substeps: int = 10
     dx: float = 1.0
     angular: tuple[int, ...] = ()
+    field: bool = False
     params: dict[str, Any]
 
     # ------------------------------------------------------------------ dynamics

@@ -35,6 +35,7 @@ class Burgers(ControlSystem):
     """
 
     name = "burgers"
+    field = True
     default_train_size = 90_000
 
     def __init__(self, nu: float = 0.01, nx: int = 128, dt: float = 0.1, horizon: int = 10, substeps: int = 1000) -> None:

@@ -41,7 +41,7 @@ from .config import PRESETS, SEDCConfig, field_names, make_config
 from .denoiser import DMDDenoiser, SingleDenoiser, dmd_width
 from .diffphycon import DiffPhyCon, DiffPhyConConfig, prior_weight_schedule
 from .diffusion import Schedule, p_sample_loop
-from .inverse import InverseDynamics, transition_features
+from .inverse import FieldInverseDynamics, InverseDynamics, field_features, transition_features
 from .model import SEDC
 from .rdm import RDM, RDMConfig
 from .unet import TemporalUNet
@@ -79,8 +79,8 @@ def from_name(name: str, system: dynamics.ControlSystem, preset: str = "cpu", se
 
 
 __all__ = [
-    "DMDDenoiser", "DiffPhyCon", "DiffPhyConConfig", "InverseDynamics", "METHODS", "PEERS", "PRESETS",
+    "DMDDenoiser", "DiffPhyCon", "DiffPhyConConfig", "FieldInverseDynamics", "InverseDynamics", "METHODS", "PEERS", "PRESETS",
     "RDM", "RDMConfig", "SEDC", "SEDCConfig", "Schedule", "SingleDenoiser", "TemporalUNet", "dmd_width",
     "field_names", "from_name", "make_config", "names", "p_sample_loop", "prior_weight_schedule",
-    "transition_features",
+    "field_features", "transition_features",
 ]

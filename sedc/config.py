@@ -22,6 +22,14 @@ EXECUTIONS = ("open-loop", "closed-loop")
 #: GSF filters: keep every simulated trajectory, or only those whose target loss lies at or
 #: below the round's ``gsf_filter_quantile`` (AdaptDiffuser's self-evolution filter).
 GSF_FILTERS = ("none", "target-quantile")
+#: GSF validation sets: 'latest' (the current round's held-out generated trajectories: fine-tuning
+#: runs while it fits the newest guided distribution better) or 'mixed' (held-out generated
+#: trajectories of every round so far plus data trajectories, in the batches' proportion: on the
+#: oscillator, rounds 2 and 3 then stopped at step 0, J/J* 1.57, 1.39, 1.39, 1.39, against 1.57,
+#: 1.37, 1.12, 0.99 with 'latest', both without the constraint projection).
+GSF_VALIDATIONS = ("mixed", "latest")
+#: Inverse-model architectures: 'auto' = 'conv' for a 1-D field system (`system.field`), else 'mlp'.
+INVERSE_ARCHS = ("auto", "mlp", "conv")
 
 
 @dataclass(frozen=True)
@@ -54,6 +62,12 @@ class SEDCConfig:
     """Transitions (y_t, y_t+1, u_t) per inverse-model step."""
     inverse_learning_rate: float = 1e-3
     """Adam learning rate of the inverse-model steps (cosine decay to 1 % of it)."""
+    inverse_arch: str = "auto"
+    """'mlp' (`sedc.InverseDynamics`, autoregressive over control components), 'conv' (`sedc.FieldInverseDynamics`, a convolution over the grid of a 1-D field system) or 'auto' (conv when `system.field`, else mlp)."""
+    inverse_field_width: int = 16
+    """Channels of the convolutional inverse model (inverse_arch 'conv')."""
+    inverse_field_batch: int = 128
+    """Transitions per inverse-model step of the convolutional inverse model (each holds N grid points), in place of inverse_batch."""
     train_steps: int = 4000
     """Optimiser steps of the initial training (diffusion and inverse model jointly)."""
     batch_size: int = 256
@@ -69,7 +83,9 @@ class SEDCConfig:
     guidance_steps: int = 2
     """Gradient steps on the clean-trajectory estimate per diffusion step (eq. 5 of sedc.diffusion), each with backtracking."""
     guidance_final_steps: int = 0
-    """Gradient steps of eq. 5 at the last diffusion step k = 0, where no later denoising pulls the plan back; 0 means guidance_steps. Used only when the system has at least as many controls as states (`SEDC.final_guidance_steps` says why)."""
+    """Gradient steps of eq. 5 at the last diffusion step k = 0, where no later denoising pulls the plan back; 0 means guidance_steps. Used when the system is fully actuated or the plan is projected onto its transition constraints (`SEDC.final_guidance_steps` says why)."""
+    consistency: bool = True
+    """Project every clean estimate of a state plan onto the transition constraints learned from the data for the directions the controls cannot move (`sedc.consistency`); applies with DSD on a system that is not fully actuated, and lets the final guidance steps run there too."""
     gsf_rounds: int = 3
     """Rounds R of guided self-finetuning (0 disables GSF)."""
     gsf_samples: int = 500
@@ -86,6 +102,8 @@ class SEDCConfig:
     """Adam learning rate of GSF fine-tuning."""
     gsf_new_fraction: float = 0.5
     """Share of each fine-tuning batch drawn from the self-generated trajectories (the rest from the whole pool)."""
+    gsf_validation: str = "latest"
+    """Early-stopping set of GSF fine-tuning: 'mixed' or 'latest' (see `GSF_VALIDATIONS`)."""
     gsf_filter: str = "none"
     """Which simulated trajectories enter the pool: 'none' keeps all, 'target-quantile' keeps the best target losses."""
     gsf_filter_quantile: float = 0.5
@@ -101,7 +119,7 @@ class SEDCConfig:
 
     def __post_init__(self) -> None:
         positive = ("unet_base", "diffusion_steps", "inverse_hidden", "inverse_layers", "batch_size",
-                    "gsf_samples", "inverse_batch", "guidance_steps", "gsf_eval_every", "gsf_patience", "plan_batch", "dmd_o2_budget")
+                    "gsf_samples", "inverse_batch", "guidance_steps", "gsf_eval_every", "inverse_field_width", "inverse_field_batch", "gsf_patience", "plan_batch", "dmd_o2_budget")
         for name in positive:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -118,6 +136,9 @@ class SEDCConfig:
         for name in ("guidance_scale", "gsf_guidance_scale"):
             if not float(getattr(self, name)) >= 0:
                 raise ValueError(f"{name} must be >= 0; got {getattr(self, name)!r}")
+        for name in ("dsd", "dmd", "linear_only", "consistency", "quiet"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be True or False; got {getattr(self, name)!r}")
         if not 0.0 < self.validation_fraction < 1.0:
             raise ValueError(f"validation_fraction must lie in (0, 1); got {self.validation_fraction!r}")
         if not 0.0 <= self.gsf_new_fraction <= 1.0:
@@ -125,6 +146,10 @@ class SEDCConfig:
         if not 0.0 < self.gsf_filter_quantile <= 1.0:
             raise ValueError(f"gsf_filter_quantile must lie in (0, 1]; got {self.gsf_filter_quantile!r}")
         check_execution(self.execution)
+        if self.inverse_arch not in INVERSE_ARCHS:
+            raise ValueError(f"inverse_arch must be one of {INVERSE_ARCHS}; got {self.inverse_arch!r}")
+        if self.gsf_validation not in GSF_VALIDATIONS:
+            raise ValueError(f"gsf_validation must be one of {GSF_VALIDATIONS}; got {self.gsf_validation!r}")
         if self.gsf_filter not in GSF_FILTERS:
             raise ValueError(f"gsf_filter must be one of {GSF_FILTERS}; got {self.gsf_filter!r}")
         if self.linear_only and not self.dmd:
@@ -171,12 +196,12 @@ PRESETS: dict[str, dict[str, Any]] = {
     "cpu": dict(
         unet_base=16, diffusion_steps=50, inverse_hidden=256, inverse_layers=3, train_steps=2500,
         inverse_steps=3000, inverse_batch=2048, batch_size=64, learning_rate=2e-3, guidance_scale=1.0,
-        guidance_steps=4, guidance_final_steps=32, gsf_rounds=3, gsf_samples=300, gsf_guidance_scale=1.0, gsf_max_steps=400,
+        guidance_steps=4, guidance_final_steps=128, gsf_rounds=3, gsf_samples=300, gsf_guidance_scale=1.0, gsf_max_steps=400,
         gsf_eval_every=100, gsf_patience=2,
     ),
     "paper": dict(
         unet_base=64, diffusion_steps=128, inverse_hidden=512, inverse_layers=4, train_steps=100_000,
-        inverse_steps=50_000, inverse_batch=8192, guidance_steps=4, guidance_final_steps=32,
+        inverse_steps=50_000, inverse_batch=8192, guidance_steps=4, guidance_final_steps=128, inverse_field_width=64,
         batch_size=256, learning_rate=2e-4, gsf_rounds=5, gsf_samples=2000, gsf_max_steps=20_000,
         gsf_eval_every=500, gsf_patience=5, gsf_learning_rate=1e-4,
     ),

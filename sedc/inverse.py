@@ -206,3 +206,82 @@ class InverseDynamics(nn.Module):
             if m + 1 < self.M:
                 pre = pre + u_m[..., None] * W_u[:, m]
         return torch.stack(cols, dim=-1)
+
+
+#: Dilations of the residual blocks of `FieldInverseDynamics` (receptive field ±2 ± Σ d = ±64
+#: grid points: burgers' state moves up to about 25 points in one 0.1 s interval).
+FIELD_DILATIONS = (1, 2, 4, 8, 16, 1, 2, 4, 8, 16)
+
+
+def resolve_inverse_arch(arch: str, system: object) -> str:
+    """``"mlp"`` or ``"conv"`` for the config's ``inverse_arch``: ``"auto"`` is ``"conv"`` for a
+    1-D field system (``system.field`` with as many controls as grid points), else ``"mlp"``;
+    ``"conv"`` for a system that is no such field raises ValueError."""
+    is_field = bool(getattr(system, "field", False)) and getattr(system, "control_dim", None) == getattr(system, "state_dim", None)
+    if arch == "auto":
+        return "conv" if is_field else "mlp"
+    if arch == "conv" and not is_field:
+        raise ValueError(f"inverse_arch='conv' needs a 1-D field system (system.field and control_dim == state_dim); "
+                         f"{getattr(system, 'name', system)!r} is not one: use 'mlp' or 'auto'")
+    return arch
+
+
+def field_features(y_t: torch.Tensor, y_next: torch.Tensor, dt: float) -> torch.Tensor:
+    """Raw channels of a field transition ``(…, N), (…, N) -> (…, 3, N)``: ``y_t``,
+    ``y_{t+1}`` and the difference quotient ``(y_{t+1} − y_t) / dt`` at every grid point."""
+    return torch.stack([y_t, y_next, (y_next - y_t) / dt], dim=-2)
+
+
+class FieldInverseDynamics(nn.Module):
+    """Inverse model of a 1-D field system (``system.field``): ``u_t(x_i) = g_φ(y_t, y_{t+1})(x_i)``.
+
+    A residual, dilated convolutional network over the grid, the same weights at every point
+    (translation-equivariant), zero padding (the Dirichlet boundary's ghost values)::
+
+        h = Conv_5(x),   h ← h + Conv_1(Mish(Conv_3,d(Mish(h))))  for d in FIELD_DILATIONS,
+        u = Conv_1(h)
+
+    Input ``x (…, 3, N)``: `field_features` scaled per channel by one scalar each (no shift,
+    so a zero state stays zero at the padded boundary); output ``(…, N)`` in the model's
+    standardized control units. Why not the autoregressive MLP of `InverseDynamics` there: a
+    field's control at x_i is fixed by the transition near x_i, and every grid point of every
+    transition is a training example for one shared stencil, where the MLP must learn a
+    2N → N map from whole transitions (burgers, 2000 training trajectories, width 16, 3000
+    steps of 128 transitions: control RMSE 0.066 on 500 held-out trajectories and their
+    open-loop target loss 1.2e-4, against RMSE 0.83 and 1.2e-2 for the MLP and RMSE 0.40 for
+    ridge regression on the same features; the controls have RMS 0.76). The autoregressive
+    order over grid points adds nothing when, as for burgers, every point has its own
+    control; the model is not autoregressive.
+
+    Parameters
+    ----------
+    width : int
+        Channels of the hidden convolutions.
+    dilations : tuple of int
+        Dilation of each residual block's kernel-3 convolution.
+    """
+
+    def __init__(self, width: int = 32, dilations: tuple[int, ...] = FIELD_DILATIONS) -> None:
+        super().__init__()
+        self.inp = nn.Conv1d(3, width, 5, padding=2)
+        self.blocks = nn.ModuleList(
+            nn.Sequential(nn.Mish(), nn.Conv1d(width, width, 3, padding=d, dilation=d), nn.Mish(), nn.Conv1d(width, width, 1))
+            for d in dilations
+        )
+        self.out = nn.Conv1d(width, 1, 1)
+
+    def fit_linear(self, feats: torch.Tensor, u: torch.Tensor, **_: object) -> None:
+        """No closed-form part (the convolution is trained by gradient steps only); returns None."""
+        return None
+
+    def forward(self, feats: torch.Tensor) -> torch.Tensor:
+        """``(…, 3, N) -> (…, N)``."""
+        lead = feats.shape[:-2]
+        h = self.inp(feats.reshape(-1, *feats.shape[-2:]))
+        for block in self.blocks:
+            h = h + block(h)
+        return self.out(h)[:, 0].reshape(*lead, feats.shape[-1])
+
+    def teacher_forced(self, feats: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Training call; the same as `forward` (not autoregressive, ``u`` is unused)."""
+        return self.forward(feats)

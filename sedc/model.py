@@ -49,11 +49,12 @@ from dynamics.metrics import energy, target_loss
 
 from .config import SEDCConfig, check_execution, make_config, to_json_text
 from .denoiser import DMDDenoiser, SingleDenoiser, dmd_width
+from .consistency import TransitionConstraints
 from .diffusion import Schedule, p_sample_loop
-from .inverse import InverseDynamics, feature_dim, transition_features
+from .inverse import FieldInverseDynamics, InverseDynamics, feature_dim, field_features, resolve_inverse_arch, transition_features
 
 FORMAT = "sedc-1"
-_STATS = ("y_mean", "y_std", "u_mean", "u_std", "f_mean", "f_std", "data_energy")
+_STATS = ("y_mean", "y_std", "u_mean", "u_std", "f_mean", "f_std", "data_energy", "trans_A", "trans_b", "trans_V")
 
 
 def _to_numpy(x: Any, name: str) -> np.ndarray:
@@ -103,8 +104,14 @@ class SEDC:
                 self.denoiser: torch.nn.Module = DMDDenoiser(self.channels, N, self.width, cfg.unet_base, cfg.unet_kernel, cfg.linear_only)
             else:
                 self.denoiser = SingleDenoiser(self.channels, N, cfg.unet_base, cfg.unet_kernel)
-            self.feature_dim = feature_dim(N, system.angular)
-            self.inverse = InverseDynamics(self.feature_dim, M, cfg.inverse_hidden, cfg.inverse_layers) if cfg.dsd else None
+            self.inverse_arch = resolve_inverse_arch(cfg.inverse_arch, system)
+            if self.inverse_arch == "conv":
+                self.feature_shape: tuple[int, ...] = (3, N)
+                inverse: torch.nn.Module = FieldInverseDynamics(cfg.inverse_field_width)
+            else:
+                self.feature_shape = (feature_dim(N, system.angular),)
+                inverse = InverseDynamics(self.feature_shape[0], M, cfg.inverse_hidden, cfg.inverse_layers)
+            self.inverse = inverse if cfg.dsd else None
         self.denoiser.to(self.device)
         if self.inverse is not None:
             self.inverse.to(self.device)
@@ -131,14 +138,23 @@ class SEDC:
         features over the training trajectories, and the data's mean energy J_data."""
         y = torch.as_tensor(data.y, dtype=torch.float64)
         u = torch.as_tensor(data.u, dtype=torch.float64)
-        f = transition_features(y[:, :-1], y[:, 1:], self.system.angular, self.system.dt)
         std = lambda a: a.reshape(-1, a.shape[-1]).std(0).clamp(min=1e-6)  # noqa: E731
         mean = lambda a: a.reshape(-1, a.shape[-1]).mean(0)  # noqa: E731
+        if self.inverse_arch == "conv":  # one RMS scale per channel, no shift (see FieldInverseDynamics)
+            f = field_features(y[:, :-1], y[:, 1:], self.system.dt).transpose(-2, -1).reshape(-1, 3)
+            f_mean, f_std = torch.zeros(3, 1, dtype=torch.float64), f.pow(2).mean(0).sqrt().clamp(min=1e-6)[:, None]
+        else:
+            f = transition_features(y[:, :-1], y[:, 1:], self.system.angular, self.system.dt)
+            f_mean, f_std = mean(f), std(f)
         self.stats = {
             "y_mean": mean(y), "y_std": std(y), "u_mean": mean(u), "u_std": std(u),
-            "f_mean": mean(f), "f_std": std(f),
+            "f_mean": f_mean, "f_std": f_std,
             "data_energy": torch.as_tensor(energy(data.u, self.system.dt, self.system.dx).mean(), dtype=torch.float64).reshape(1),
         }
+        # all N residual directions, smallest variance first; `constraints` keeps N − input_rank
+        A, b, V = TransitionConstraints.fit((y - self.stats["y_mean"]) / self.stats["y_std"], self.N)
+        self.stats.update(trans_A=A, trans_b=b, trans_V=V)
+        self._constraints_cache = None
 
     def _s(self, name: str) -> torch.Tensor:
         return self.stats[name].to(device=self.device, dtype=torch.float32)
@@ -159,7 +175,11 @@ class SEDC:
         return torch.cat([x, torch.cat([un, torch.zeros_like(un[:, :1])], dim=1)], dim=-1)
 
     def _features(self, y_t: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
-        f = transition_features(y_t, y_next, self.system.angular, self.system.dt)
+        """Standardized inverse-model inputs ``(…, *feature_shape)`` of transitions ``(…, N)``."""
+        if self.inverse_arch == "conv":
+            f = field_features(y_t, y_next, self.system.dt)
+        else:
+            f = transition_features(y_t, y_next, self.system.angular, self.system.dt)
         return (f - self._s("f_mean")) / self._s("f_std")
 
     def _inverse(self, y_t: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
@@ -198,6 +218,9 @@ class SEDC:
         loss_diff = err.mean()
         if self.inverse is None:
             return loss_diff, torch.zeros((), device=self.device)
+        if self.inverse_arch == "conv":  # the convolution costs N times more per transition: a share of the batch
+            n = -(-self.config.inverse_field_batch // self.T)
+            y, u = y[:n], u[:n]
         un = (u - self._s("u_mean")) / self._s("u_std")
         pred = self.inverse.teacher_forced(self._features(y[:, :-1], y[:, 1:]), un)
         return loss_diff, ((pred - un) ** 2).mean()
@@ -363,7 +386,7 @@ class SEDC:
             return None
         y = torch.as_tensor(train.y, dtype=torch.float32, device=self.device)
         u = torch.as_tensor(train.u, dtype=torch.float32, device=self.device)
-        feats = self._features(y[:, :-1], y[:, 1:]).reshape(-1, self.feature_dim)
+        feats = self._features(y[:, :-1], y[:, 1:]).reshape(-1, *self.feature_shape)
         un = ((u - self._s("u_mean")) / self._s("u_std")).reshape(-1, self.M)
         return self.inverse.fit_linear(feats, un)
 
@@ -376,12 +399,12 @@ class SEDC:
         t0 = time.perf_counter()
         y = torch.as_tensor(train.y, dtype=torch.float32, device=self.device)
         u = torch.as_tensor(train.u, dtype=torch.float32, device=self.device)
-        feats = self._features(y[:, :-1], y[:, 1:]).reshape(-1, self.feature_dim)
+        feats = self._features(y[:, :-1], y[:, 1:]).reshape(-1, *self.feature_shape)
         un = ((u - self._s("u_mean")) / self._s("u_std")).reshape(-1, self.M)
         params = list(self.inverse.parameters())
         opt = torch.optim.Adam(params, lr=cfg.inverse_learning_rate)
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.inverse_steps, eta_min=0.01 * cfg.inverse_learning_rate)
-        B = min(cfg.inverse_batch, feats.shape[0])
+        B = min(cfg.inverse_field_batch if self.inverse_arch == "conv" else cfg.inverse_batch, feats.shape[0])
         bar = tqdm(range(cfg.inverse_steps), desc=f"SEDC inverse model {self.system.name}", disable=cfg.quiet, leave=False)
         for step in bar:
             idx = torch.randint(0, feats.shape[0], (B,), generator=gen, device=self.device)
@@ -441,7 +464,10 @@ class SEDC:
                 new_val = fresh_val if new_val is None else new_val.concat(fresh_val)
                 f = cfg.gsf_new_fraction
                 n_old = len(val) if f == 0 else min(len(val), int(round(len(new_val) * (1 - f) / f)))
-                val_pool = new_val.concat(val[np.arange(n_old)]) if n_old else new_val
+                if cfg.gsf_validation == "latest":
+                    val_pool = fresh_val
+                else:
+                    val_pool = new_val.concat(val[np.arange(n_old)]) if n_old else new_val
                 B = min(cfg.batch_size, len(pool))
                 n_new = int(round(cfg.gsf_new_fraction * B))
                 pool_now, new_now = pool, new
@@ -472,41 +498,66 @@ class SEDC:
 
     @property
     def final_guidance_steps(self) -> int | None:
-        """Guidance steps at the last diffusion step: ``guidance_final_steps`` when the controls
-        act on every state direction (`fully_actuated`), else None (= ``guidance_steps``).
+        """Guidance steps at the last diffusion step: ``guidance_final_steps`` when the plan
+        stays dynamically feasible while guidance moves it, else None (= ``guidance_steps``).
 
-        Fully actuated, the controls connect any two nearby consecutive states, so the inverse
-        model is meaningful wherever guidance moves the plan. Otherwise the plan must stay on
-        states the controls can connect, which only the denoiser enforces; descent steps after
-        the last denoising leave that set and trade the target for energy the plant never
-        saves (oscillator, N = 2, M = 1, open loop: 0 / 8 / 32 extra steps gave target loss
-        3.1e-4 / 8.4e-4 / 7.5e-3 at J/J* 1.57 / 1.14 / 0.50)."""
-        if not self.config.guidance_final_steps or not self.fully_actuated:
+        Feasible means: the system is `fully_actuated` (the controls connect any two nearby
+        consecutive states, so the inverse model is meaningful wherever guidance moves the
+        plan), or the plan is projected onto the learned transition constraints after every
+        step (`constraints`). Without either, descent steps after the last denoising leave the
+        set of states the controls can connect and trade the target for energy the plant never
+        saves (oscillator, N = 2, M = 1, open loop, no projection: 0 / 8 / 32 extra steps gave
+        target loss 3.1e-4 / 8.4e-4 / 7.5e-3 at J/J* 1.57 / 1.14 / 0.50; with the projection,
+        32 steps give target loss 3e-11 at J/J* 1.0001)."""
+        if not self.config.guidance_final_steps or not (self.fully_actuated or self._projection() is not None):
             return None
         return self.config.guidance_final_steps
 
     @property
-    def fully_actuated(self) -> bool:
-        """Whether the one-step input Jacobian ``∂y_{t+1}/∂u_t`` (N × M, central differences,
-        ε = 1e-4, float64) has rank N at the first transitions of the card's own random-control
-        data, ``system.dataset(4, seed=0)``, i.e. ``σ_min / σ_max > 1e-6`` at all four (kuramoto
-        0.82, burgers 0.012; rank_deficient 1e-18; M < N is never fully actuated)."""
-        if getattr(self, "_actuated", None) is None:
+    def input_rank(self) -> int:
+        """Numerical rank r of the one-step input Jacobian ``∂y_{t+1}/∂u_t`` (N × M, central
+        differences, ε = 1e-4, float64) at the first transitions of the card's own
+        random-control data, ``system.dataset(4, seed=0)``: the fewest singular values
+        ``σ_i > 1e-6 σ_max`` over the four (kuramoto 8 of 8 with σ_min/σ_max = 0.82, burgers 128
+        with 0.012; rank_deficient 1 of 2, σ ratio 1e-18; pendulum and oscillators 1 of 2)."""
+        if getattr(self, "_rank", None) is None:
             N, M = self.N, self.M
-            if M < N:
-                self._actuated = False
-            else:
-                d = self.system.dataset(4, seed=0)
-                y, u, eps = d.y[:, 0], d.u[:, 0], 1e-4
-                Y = np.repeat(y, 2 * M, axis=0)
-                U = np.repeat(u, 2 * M, axis=0).reshape(4, M, 2, M)
-                for j in range(M):
-                    U[:, j, 0, j] += eps
-                    U[:, j, 1, j] -= eps
-                out = self.system.step(Y, U.reshape(-1, M)).reshape(4, M, 2, N)
-                sv = np.linalg.svd((out[:, :, 0] - out[:, :, 1]) / (2 * eps), compute_uv=False)
-                self._actuated = bool(np.all(sv[:, -1] > 1e-6 * sv[:, 0]))
-        return self._actuated
+            d = self.system.dataset(4, seed=0)
+            y, u, eps = d.y[:, 0], d.u[:, 0], 1e-4
+            Y = np.repeat(y, 2 * M, axis=0)
+            U = np.repeat(u, 2 * M, axis=0).reshape(4, M, 2, M)
+            for j in range(M):
+                U[:, j, 0, j] += eps
+                U[:, j, 1, j] -= eps
+            out = self.system.step(Y, U.reshape(-1, M)).reshape(4, M, 2, N)
+            sv = np.linalg.svd((out[:, :, 0] - out[:, :, 1]) / (2 * eps), compute_uv=False)  # (4, min(M, N))
+            self._rank = int((sv > 1e-6 * sv[:, :1]).sum(axis=1).min())
+        return self._rank
+
+    @property
+    def fully_actuated(self) -> bool:
+        """Whether the controls move the state in every direction in one step: `input_rank` = N."""
+        return self.input_rank == self.N
+
+    def constraints(self) -> TransitionConstraints | None:
+        """The learned transition constraints of the ``N − input_rank`` unactuated directions
+        (`sedc.consistency`), or None when the system is fully actuated, ``consistency`` is off,
+        DSD is off (joint diffusion would need its control channels projected too) or the
+        model is untrained."""
+        if not (self.config.consistency and self.config.dsd and self.stats):
+            return None
+        count = self.N - self.input_rank
+        if count == 0:
+            return None
+        if getattr(self, "_constraints_cache", None) is None:
+            st = self.stats
+            self._constraints_cache = TransitionConstraints(st["trans_A"], st["trans_b"], st["trans_V"][:, :count], self.T)
+        return self._constraints_cache
+
+    def _projection(self) -> Callable[[torch.Tensor], torch.Tensor] | None:
+        """What the sampler applies to each clean estimate: `constraints`' projection or None."""
+        c = self.constraints()
+        return None if c is None else c.project
 
     def sample(self, y0: np.ndarray, yf: np.ndarray, guidance_scale: float, seed: int) -> torch.Tensor:
         """Generated trajectories ``x (B, T+1, D)`` (standardized) for tasks ``(B, N)`` each."""
@@ -536,6 +587,7 @@ class SEDC:
                 final_guidance_steps=self.final_guidance_steps,
                 device=self.device,
                 progress=not self.config.quiet,
+                project=self._projection(),
             ))
         for m in self._modules():
             m.train()
@@ -709,6 +761,7 @@ class SEDC:
         model = cls(system, preset=meta["preset"], seed=meta["seed"], **meta["config"])
         tensors = load_file(str(w_path), device=str(model.device))
         model.stats = {k[6:]: v.to(torch.float64) for k, v in tensors.items() if k.startswith("stats.")}
+        model._constraints_cache = None
         weights = {k: v for k, v in tensors.items() if not k.startswith("stats.")}
         expected = model._state()
         bad = [k for k in expected if k not in weights or tuple(weights[k].shape) != tuple(expected[k].shape)]

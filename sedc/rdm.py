@@ -179,6 +179,12 @@ class RDM(SEDC):
         gsf_rounds=0, execution="closed-loop"``) and `RDMConfig` fields.
     """
 
+    def _projection(self) -> None:
+        """No constraint projection: RDM replans with a measured prefix written in, which the
+        endpoint-only projection of `sedc.consistency` does not hold fixed (so, on a system
+        that is not fully actuated, no final guidance steps either)."""
+        return None
+
     def __init__(self, system: dynamics.ControlSystem, preset: str = "cpu", seed: int = 0, **overrides: Any) -> None:
         base, mine = _split_overrides(overrides, RDM_FIELDS, _FIXED, "RDM")
         super().__init__(system, preset=preset, seed=seed, **base)

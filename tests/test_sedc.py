@@ -111,6 +111,35 @@ def test_inverse_model_is_autoregressive() -> None:
     torch.testing.assert_close(inv.teacher_forced(f, u_inf), u_inf)
 
 
+def test_field_inverse_model_is_translation_equivariant() -> None:
+    """The convolutional inverse model applies one stencil at every grid point: shifting a
+    transition that is zero near both boundaries shifts the controls (away from the edges)."""
+    torch.manual_seed(0)
+    inv = sedc.FieldInverseDynamics(width=8, dilations=(1, 2))
+    x = torch.zeros(2, 3, 64)
+    x[..., 20:30] = torch.randn(2, 3, 10)
+    out, shifted = inv(x), inv(torch.roll(x, 7, dims=-1))
+    assert out.shape == (2, 64)
+    torch.testing.assert_close(torch.roll(out, 7, dims=-1)[..., 12:50], shifted[..., 12:50])
+    torch.testing.assert_close(inv.teacher_forced(x, torch.randn(2, 64)), out)
+    assert sedc.field_features(torch.ones(5, 64), torch.zeros(5, 64), 0.5).shape == (5, 3, 64)
+
+
+def test_inverse_architecture_follows_the_system() -> None:
+    """'auto' takes the convolution for a field system (burgers) and the MLP elsewhere; 'conv'
+    on a system that is not a field is refused."""
+    burgers, pendulum = dynamics.make("burgers"), dynamics.make("pendulum")
+    assert isinstance(sedc.SEDC(burgers, preset="smoke").inverse, sedc.FieldInverseDynamics)
+    assert isinstance(sedc.SEDC(burgers, preset="smoke", inverse_arch="mlp").inverse, sedc.InverseDynamics)
+    assert isinstance(sedc.SEDC(pendulum, preset="smoke").inverse, sedc.InverseDynamics)
+    with pytest.raises(ValueError, match="needs a 1-D field system"):
+        sedc.SEDC(pendulum, preset="smoke", inverse_arch="conv")
+    with pytest.raises(ValueError, match="inverse_arch must be one of"):
+        sedc.SEDC(pendulum, preset="smoke", inverse_arch="cnn")
+    with pytest.raises(ValueError, match="gsf_validation must be one of"):
+        sedc.SEDC(pendulum, preset="smoke", gsf_validation="all")
+
+
 def test_inverse_linear_part_is_least_squares() -> None:
     """fit_linear recovers an exact affine map, and a fresh model is that map alone."""
     g = torch.Generator().manual_seed(0)
@@ -414,9 +443,62 @@ def test_adopt_shares_training_between_planning_variants(model, lin, tasks) -> N
         other.adopt(model)
 
 
-def test_final_guidance_steps_only_where_the_controls_act_on_every_state() -> None:
-    assert sedc.SEDC(dynamics.make("kuramoto"), preset="cpu").final_guidance_steps == 32  # M = N
-    assert sedc.SEDC(dynamics.make("oscillator"), preset="cpu").final_guidance_steps is None  # M < N
+def test_final_guidance_steps_where_the_plan_stays_feasible() -> None:
+    """Extra final steps run on a fully actuated system, or where the trained model projects
+    its plans onto the learned transition constraints; never without either."""
+    assert sedc.SEDC(dynamics.make("kuramoto"), preset="cpu").final_guidance_steps == 128  # rank N
+    osc = dynamics.make("oscillator")
+    untrained = sedc.SEDC(osc, preset="cpu")
+    assert untrained.input_rank == 1 and not untrained.fully_actuated and untrained.final_guidance_steps is None
     rd = sedc.SEDC(dynamics.make("rank_deficient"), preset="cpu")  # M = N, but B has rank 1
-    assert not rd.fully_actuated and rd.final_guidance_steps is None
+    assert rd.input_rank == 1 and not rd.fully_actuated
     assert sedc.SEDC(dynamics.make("kuramoto"), preset="cpu", guidance_final_steps=0).final_guidance_steps is None
+    data = osc.dataset(24, seed=0)
+    on = sedc.SEDC(osc, preset="smoke", guidance_final_steps=5).fit(data)
+    assert on.constraints() is not None and on.final_guidance_steps == 5
+    off = sedc.SEDC(osc, preset="smoke", guidance_final_steps=5, consistency=False).fit(data)
+    assert off.constraints() is None and off.final_guidance_steps is None
+    # the plan satisfies the constraints it was projected on, and keeps its endpoints
+    y0, yf = osc.tasks(3, seed=1)
+    plan = on.plan(y0, yf)
+    res = on.constraints().residual(on._norm_y(torch.as_tensor(plan.y_pred, dtype=torch.float32)))
+    assert float(res.abs().max()) < 1e-4
+    np.testing.assert_array_equal(plan.y_pred[:, 0], y0)
+    np.testing.assert_array_equal(plan.y_pred[:, -1], yf)
+
+
+def test_transition_constraints_are_exact_on_a_linear_system() -> None:
+    """rank_deficient (only u1 + u2 acts): the one learned constraint holds on true
+    trajectories to rounding; projection satisfies it, keeps the endpoints, is idempotent
+    and leaves a feasible plan unchanged."""
+    from sedc.consistency import TransitionConstraints
+
+    system = dynamics.make("rank_deficient")
+    d = system.dataset(200, seed=0)
+    x = torch.as_tensor(d.y)
+    A, b, V = TransitionConstraints.fit(x, 1)
+    c = TransitionConstraints(A, b, V, system.horizon)
+    true = x[:5].float()
+    assert float(c.residual(true).abs().max()) < 1e-5
+    torch.testing.assert_close(c.project(true), true, atol=1e-5, rtol=0)
+    noisy = true + 0.1 * torch.randn(true.shape, generator=torch.Generator().manual_seed(0))
+    noisy[:, 0], noisy[:, -1] = true[:, 0], true[:, -1]
+    p = c.project(noisy)
+    assert float(c.residual(p).abs().max()) < 1e-5 < float(c.residual(noisy).abs().max())
+    torch.testing.assert_close(p[:, [0, -1]], noisy[:, [0, -1]])
+    torch.testing.assert_close(c.project(p), p, atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match="TransitionConstraints needs"):
+        TransitionConstraints(A, b, V[:, :0], system.horizon)
+
+
+def test_guidance_step_adapts_to_a_stiff_cost() -> None:
+    """A cost whose curvature is 1e6 times the guidance scale's reach still decreases: the
+    backtracking halves far enough and carries the accepted step to the next one."""
+    from sedc.diffusion import guide
+
+    x = torch.randn(4, 9, 2, generator=torch.Generator().manual_seed(0))
+    cost = lambda z: 1e6 * (z[:, 1:-1] ** 2).sum(dim=(1, 2))  # noqa: E731
+    keep = lambda z: z  # noqa: E731
+    out, lam = guide(x, cost, 1.0, 20, keep)
+    assert torch.all(cost(out) < 1e-3 * cost(x))
+    assert torch.all(lam < 1e-5) and lam.shape == (4,)
