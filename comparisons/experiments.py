@@ -299,7 +299,7 @@ def linear_check(system: dynamics.LinearSystem, out: Path, command: str, preset:
         series[v] = [r["J_over_Jstar"] for r in table["variants"][v]["rounds"]]
         series[f"{v}, unguided (λ = 0)"] = [r["J_over_Jstar_unguided"] for r in table["variants"][v]["rounds"]]
     line_plot(out / "linear_check.png", xs, series,
-              f"{system.name}: SEDC energy against the analytic minimum", "GSF round (0 = before fine-tuning)", "mean J / J*", logy=False)
+              f"{system.name}: SEDC energy against the analytic minimum", "GSF round (0 = before fine-tuning)", "mean J / J*", logy=True)
     return table
 
 

@@ -54,6 +54,9 @@ from .diffusion import Schedule, p_sample_loop
 from .inverse import FieldInverseDynamics, InverseDynamics, feature_dim, field_features, resolve_inverse_arch, transition_features
 
 FORMAT = "sedc-1"
+#: Least ``σ_min / σ_max`` of the input Jacobian for final guidance steps on a fully actuated
+#: system without constraint projection (see `SEDC.final_guidance_steps`).
+FINAL_STEPS_MIN_CONDITIONING = 0.1
 _STATS = ("y_mean", "y_std", "u_mean", "u_std", "f_mean", "f_std", "data_energy", "trans_A", "trans_b", "trans_V")
 
 
@@ -501,15 +504,21 @@ class SEDC:
         """Guidance steps at the last diffusion step: ``guidance_final_steps`` when the plan
         stays dynamically feasible while guidance moves it, else None (= ``guidance_steps``).
 
-        Feasible means: the system is `fully_actuated` (the controls connect any two nearby
-        consecutive states, so the inverse model is meaningful wherever guidance moves the
-        plan), or the plan is projected onto the learned transition constraints after every
-        step (`constraints`). Without either, descent steps after the last denoising leave the
+        Feasible means: the system is `fully_actuated` with a well-conditioned input map
+        (`input_conditioning` ≥ `FINAL_STEPS_MIN_CONDITIONING`: the controls connect any two
+        nearby consecutive states at a moderate cost, so the inverse model is meaningful
+        wherever guidance moves the plan), or the plan is projected onto the learned
+        transition constraints after every step (`constraints`). Burgers is fully actuated
+        but ill-conditioned (0.012: forcing at high wavenumbers is damped within one
+        interval); there 128 final steps let the descent find states the inverse model maps
+        to cheap controls the plant does not follow: open-loop target loss 0.10 at energy
+        0.082 against 3.0e-3 at 0.49 without them (closed loop 4.6e-5 against 6.0e-5). Without either, descent steps after the last denoising leave the
         set of states the controls can connect and trade the target for energy the plant never
         saves (oscillator, N = 2, M = 1, open loop, no projection: 0 / 8 / 32 extra steps gave
         target loss 3.1e-4 / 8.4e-4 / 7.5e-3 at J/J* 1.57 / 1.14 / 0.50; with the projection,
         32 steps give target loss 3e-11 at J/J* 1.0001)."""
-        if not self.config.guidance_final_steps or not (self.fully_actuated or self._projection() is not None):
+        well_actuated = self.fully_actuated and self.input_conditioning >= FINAL_STEPS_MIN_CONDITIONING
+        if not self.config.guidance_final_steps or not (well_actuated or self._projection() is not None):
             return None
         return self.config.guidance_final_steps
 
@@ -532,7 +541,15 @@ class SEDC:
             out = self.system.step(Y, U.reshape(-1, M)).reshape(4, M, 2, N)
             sv = np.linalg.svd((out[:, :, 0] - out[:, :, 1]) / (2 * eps), compute_uv=False)  # (4, min(M, N))
             self._rank = int((sv > 1e-6 * sv[:, :1]).sum(axis=1).min())
+            self._conditioning = float((sv[:, -1] / sv[:, 0]).min()) if M >= N else 0.0
         return self._rank
+
+    @property
+    def input_conditioning(self) -> float:
+        """``σ_min / σ_max`` of the one-step input Jacobian, the smallest over the four points
+        of `input_rank` (0 when M < N): kuramoto 0.82, burgers 0.012."""
+        self.input_rank
+        return self._conditioning
 
     @property
     def fully_actuated(self) -> bool:

@@ -447,6 +447,8 @@ def test_final_guidance_steps_where_the_plan_stays_feasible() -> None:
     """Extra final steps run on a fully actuated system, or where the trained model projects
     its plans onto the learned transition constraints; never without either."""
     assert sedc.SEDC(dynamics.make("kuramoto"), preset="cpu").final_guidance_steps == 128  # rank N
+    burgers = sedc.SEDC(dynamics.make("burgers"), preset="cpu")  # rank N, but ill-conditioned
+    assert burgers.fully_actuated and burgers.input_conditioning < 0.1 and burgers.final_guidance_steps is None
     osc = dynamics.make("oscillator")
     untrained = sedc.SEDC(osc, preset="cpu")
     assert untrained.input_rank == 1 and not untrained.fully_actuated and untrained.final_guidance_steps is None
