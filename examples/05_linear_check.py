@@ -101,9 +101,12 @@ def check(round_index: int, m: sedc.SEDC) -> None:
     err = np.linalg.norm((plan.u - u_star).reshape(n_tasks, -1), axis=1) / np.linalg.norm(u_star.reshape(n_tasks, -1), axis=1)
     serr = np.linalg.norm((plan.y_pred - y_star).reshape(n_tasks, -1), axis=1) / np.linalg.norm(y_star.reshape(n_tasks, -1), axis=1)
     ratio = ev["energy"] / j_star
+    # the model's own distribution, sampled without energy guidance: what GSF fine-tunes
+    free = dynamics.evaluate(system, y0, yf, m.plan(y0, yf, guidance_scale=0.0).u)["energy"] / j_star
     rounds.append({"round": round_index, "ratio": ratio, "err": err, "serr": serr, "tl": ev["target_loss"],
-                   "u": plan.u, "y": ev["y"], "seconds": time.perf_counter() - start})
-    print(f"  round {round_index}: J/J* = {ratio.mean():.3f} ± {ratio.std(ddof=1) / np.sqrt(n_tasks):.3f}, "
+                   "u": plan.u, "y": ev["y"], "free": free, "seconds": time.perf_counter() - start})
+    print(f"  round {round_index}: J/J* = {ratio.mean():.4f} ± {ratio.std(ddof=1) / np.sqrt(n_tasks):.4f} "
+          f"(unguided {free.mean():.3f}), "
           f"‖u − u*‖/‖u*‖ = {err.mean():.3f}, ‖ŷ − y*‖/‖y*‖ = {serr.mean():.3f}, "
           f"target loss {ev['target_loss'].mean():.2e} (state units²), at {rounds[-1]['seconds']:.0f} s")
 
@@ -115,8 +118,9 @@ for r in model.history["gsf"]:
     print(f"  GSF round {r['round']}: its own plans had mean energy {r['energy']:.4f}, target loss {r['target_loss']:.2e}; "
           f"{r.get('finetune_steps', 0)} fine-tuning steps, pool {r['pool_size']}")
 first, last = rounds[0], rounds[-1]
-print(f"from round 0 to round {last['round']}: J/J* {first['ratio'].mean():.3f} → {last['ratio'].mean():.3f}, "
-      f"control error {first['err'].mean():.3f} → {last['err'].mean():.3f}")
+print(f"from round 0 to round {last['round']}: J/J* {first['ratio'].mean():.4f} → {last['ratio'].mean():.4f}, "
+      f"unguided {first['free'].mean():.3f} → {last['free'].mean():.3f}, "
+      f"control error {first['err'].mean():.4f} → {last['err'].mean():.4f}")
 
 # %% [markdown]
 # ## Figure
@@ -127,8 +131,10 @@ xs = [r["round"] for r in rounds]
 se = lambda a: a.std(ddof=1) / np.sqrt(len(a)) if len(a) > 1 else 0.0  # noqa: E731
 fig, axes = plt.subplots(2, 2, figsize=(11, 8))
 ax = axes[0, 0]
-ax.errorbar(xs, [r["ratio"].mean() for r in rounds], yerr=[se(r["ratio"]) for r in rounds], marker="o", capsize=3, label="sedc-linear (O1)")
+ax.errorbar(xs, [r["ratio"].mean() for r in rounds], yerr=[se(r["ratio"]) for r in rounds], marker="o", capsize=3, label="sedc-linear (O1), guided")
+ax.errorbar(xs, [r["free"].mean() for r in rounds], yerr=[se(r["free"]) for r in rounds], marker="s", capsize=3, label="the same model unguided (λ = 0)")
 ax.axhline(1.0, color="k", ls=":", label="analytic optimum J/J* = 1")
+ax.set_yscale("log")
 ax.set_xticks(xs)
 ax.set_xlabel("GSF round [count] (0 = before fine-tuning)")
 ax.set_ylabel("mean energy ratio J / J* [-]")
