@@ -107,7 +107,7 @@ def guide(x0_hat: torch.Tensor, cost: Cost, scale: float, steps: int, condition:
     differs by orders of magnitude between systems (pendulum, dt = 0.01: about 2^-14 of
     λ = 1), without forty evaluations at every step. J never increases. On a linear
     oscillator with the constraint projection, 32 such steps at the last diffusion step reach
-    J/J* = 1.0002 where 32 plain steepest-descent steps gave 1.034."""
+    J/J* = 1.0001 where 32 plain steepest-descent steps gave 1.034."""
     x = x0_hat.detach()
     lam = torch.full((x.shape[0],), float(scale), device=x.device, dtype=x.dtype) if lam is None else lam
     shape = (-1, *[1] * (x.dim() - 1))
