@@ -24,9 +24,9 @@ EXECUTIONS = ("open-loop", "closed-loop")
 GSF_FILTERS = ("none", "target-quantile")
 #: GSF validation sets: 'latest' (the current round's held-out generated trajectories: fine-tuning
 #: runs while it fits the newest guided distribution better) or 'mixed' (held-out generated
-#: trajectories of every round so far plus data trajectories, in the batches' proportion: on the
-#: oscillator, rounds 2 and 3 then stopped at step 0, J/J* 1.57, 1.39, 1.39, 1.39, against 1.57,
-#: 1.37, 1.12, 0.99 with 'latest', both without the constraint projection).
+#: trajectories of every round so far plus data trajectories, in the batches' proportion: in
+#: the oscillator linear-check before the constraint projection existed, rounds 2 and 3 then
+#: stopped at step 0 and J/J* went 1.57, 1.39, 1.39, 1.39).
 GSF_VALIDATIONS = ("mixed", "latest")
 #: Inverse-model architectures: 'auto' = 'conv' for a 1-D field system (`system.field`), else 'mlp'.
 INVERSE_ARCHS = ("auto", "mlp", "conv")

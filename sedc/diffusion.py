@@ -105,9 +105,9 @@ def guide(x0_hat: torch.Tensor, cost: Cost, scale: float, steps: int, condition:
     momentum (restart). Each step starts at ``λ = min(scale, 4 λ_prev)`` (``λ_prev`` the
     sample's last step, `lam`; ``scale`` when None), so λ follows the cost's curvature, which
     differs by orders of magnitude between systems (pendulum, dt = 0.01: about 2^-14 of
-    λ = 1), without forty evaluations at every step. J never increases. On a linear
-    oscillator with the constraint projection, 32 such steps at the last diffusion step reach
-    J/J* = 1.0001 where 32 plain steepest-descent steps gave 1.034."""
+    λ = 1), without forty evaluations at every step. J never increases. With the constraint
+    projection and 128 final steps the linear oscillator's plans reach the minimum energy,
+    J/J* = 1.0000 (`python -m comparisons linear-check --system oscillator`)."""
     x = x0_hat.detach()
     lam = torch.full((x.shape[0],), float(scale), device=x.device, dtype=x.dtype) if lam is None else lam
     shape = (-1, *[1] * (x.dim() - 1))

@@ -246,10 +246,10 @@ class FieldInverseDynamics(nn.Module):
     standardized control units. Why not the autoregressive MLP of `InverseDynamics` there: a
     field's control at x_i is fixed by the transition near x_i, and every grid point of every
     transition is a training example for one shared stencil, where the MLP must learn a
-    2N → N map from whole transitions (burgers, 2000 training trajectories, width 16, 3000
-    steps of 128 transitions: control RMSE 0.066 on 500 held-out trajectories and their
-    open-loop target loss 1.2e-4, against RMSE 0.83 and 1.2e-2 for the MLP and RMSE 0.40 for
-    ridge regression on the same features; the controls have RMS 0.76). The autoregressive
+    2N → N map from whole transitions (burgers, preset cpu, 2000 training trajectories,
+    `python bench/sedc.py burgers`: control RMSE 0.036 on held-out true trajectories and
+    their open-loop target loss 2.5e-5, against 0.83 and 1.2e-2 for the MLP with
+    `--set inverse_arch="mlp"`; the controls have RMS 0.76). The autoregressive
     order over grid points adds nothing when, as for burgers, every point has its own
     control; the model is not autoregressive.
 

@@ -465,11 +465,11 @@ class SEDC:
                 pool = pool.concat(fresh_train)
                 new = fresh_train if new is None else new.concat(fresh_train)
                 new_val = fresh_val if new_val is None else new_val.concat(fresh_val)
-                f = cfg.gsf_new_fraction
-                n_old = len(val) if f == 0 else min(len(val), int(round(len(new_val) * (1 - f) / f)))
                 if cfg.gsf_validation == "latest":
                     val_pool = fresh_val
-                else:
+                else:  # every round's held-out generated trajectories plus data, in the batches' proportion
+                    f = cfg.gsf_new_fraction
+                    n_old = len(val) if f == 0 else min(len(val), int(round(len(new_val) * (1 - f) / f)))
                     val_pool = new_val.concat(val[np.arange(n_old)]) if n_old else new_val
                 B = min(cfg.batch_size, len(pool))
                 n_new = int(round(cfg.gsf_new_fraction * B))
@@ -512,9 +512,10 @@ class SEDC:
         but ill-conditioned (0.012: forcing at high wavenumbers is damped within one
         interval); there 128 final steps let the descent find states the inverse model maps
         to cheap controls the plant does not follow: open-loop target loss 0.10 at energy
-        0.082 against 3.0e-3 at 0.49 without them (closed loop 4.6e-5 against 6.0e-5). Without either, descent steps after the last denoising leave the
-        set of states the controls can connect and trade the target for energy the plant never
-        saves (oscillator, N = 2, M = 1, open loop, no projection: 0 / 8 / 32 extra steps gave
+        0.082 against 3.0e-3 at 0.49 without them (closed loop 4.6e-5 against 6.0e-5;
+        `python bench/sedc.py burgers --load FOLDER --set guidance_final_steps=128` against the
+        default). Without either, descent steps after the last denoising leave the set of
+        states the controls can connect and trade the target for energy the plant never saves (oscillator, N = 2, M = 1, open loop, no projection: 0 / 8 / 32 extra steps gave
         target loss 3.1e-4 / 8.4e-4 / 7.5e-3 at J/J* 1.57 / 1.14 / 0.50; with the projection,
         32 steps give target loss 3e-11 at J/J* 1.0001)."""
         well_actuated = self.fully_actuated and self.input_conditioning >= FINAL_STEPS_MIN_CONDITIONING
@@ -529,7 +530,20 @@ class SEDC:
         random-control data, ``system.dataset(4, seed=0)``: the fewest singular values
         ``σ_i > 1e-6 σ_max`` over the four (kuramoto 8 of 8 with σ_min/σ_max = 0.82, burgers 128
         with 0.012; rank_deficient 1 of 2, σ ratio 1e-18; pendulum and oscillators 1 of 2)."""
-        if getattr(self, "_rank", None) is None:
+        sv = self._input_singular_values()
+        return int((sv > 1e-6 * sv[:, :1]).sum(axis=1).min())
+
+    @property
+    def input_conditioning(self) -> float:
+        """``σ_min / σ_max`` of the one-step input Jacobian, the smallest over the four points
+        of `input_rank` (0 when M < N): kuramoto 0.82, burgers 0.012."""
+        sv = self._input_singular_values()
+        return float((sv[:, -1] / sv[:, 0]).min()) if self.M >= self.N else 0.0
+
+    def _input_singular_values(self) -> np.ndarray:
+        """Singular values ``(4, min(M, N))`` of ``∂y_{t+1}/∂u_t`` at the four points of
+        `input_rank`, computed once per model."""
+        if getattr(self, "_input_sv", None) is None:
             N, M = self.N, self.M
             d = self.system.dataset(4, seed=0)
             y, u, eps = d.y[:, 0], d.u[:, 0], 1e-4
@@ -539,17 +553,8 @@ class SEDC:
                 U[:, j, 0, j] += eps
                 U[:, j, 1, j] -= eps
             out = self.system.step(Y, U.reshape(-1, M)).reshape(4, M, 2, N)
-            sv = np.linalg.svd((out[:, :, 0] - out[:, :, 1]) / (2 * eps), compute_uv=False)  # (4, min(M, N))
-            self._rank = int((sv > 1e-6 * sv[:, :1]).sum(axis=1).min())
-            self._conditioning = float((sv[:, -1] / sv[:, 0]).min()) if M >= N else 0.0
-        return self._rank
-
-    @property
-    def input_conditioning(self) -> float:
-        """``σ_min / σ_max`` of the one-step input Jacobian, the smallest over the four points
-        of `input_rank` (0 when M < N): kuramoto 0.82, burgers 0.012."""
-        self.input_rank
-        return self._conditioning
+            self._input_sv = np.linalg.svd((out[:, :, 0] - out[:, :, 1]) / (2 * eps), compute_uv=False)
+        return self._input_sv
 
     @property
     def fully_actuated(self) -> bool:
