@@ -37,6 +37,34 @@ def _param(text: str) -> tuple[str, Any]:
     return key, value
 
 
+def _budget_item(text: str) -> tuple[str, Any]:
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"--budget expects FIELD=VALUE with an SEDCConfig field; got {text!r}")
+    key, value = text.split("=", 1)
+    if value.lower() in ("true", "false"):
+        return key, value.lower() == "true"
+    return _param(text)
+
+
+def _budget(args: argparse.Namespace) -> dict[str, Any] | None:
+    """``--budget`` pairs as a dict (None when absent); unknown SEDCConfig fields raise ValueError."""
+    pairs = dict(getattr(args, "budget", None) or [])
+    if not pairs:
+        return None
+    import sedc
+
+    unknown = sorted(set(pairs) - set(sedc.field_names()))
+    if unknown:
+        raise ValueError(f"--budget: unknown SEDCConfig field(s) {', '.join(unknown)}; valid fields: {', '.join(sedc.field_names())}")
+    return pairs
+
+
+def _budget_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--budget", type=_budget_item, action="append", default=[], metavar="FIELD=VALUE",
+                   help="an SEDCConfig field that replaces the preset's in every diffusion method, except where the "
+                        "method fixes it (e.g. --budget gsf_samples=100 --budget train_steps=1500); repeatable")
+
+
 def _seeds(args: argparse.Namespace) -> list[int]:
     if args.seeds:
         try:
@@ -79,43 +107,54 @@ def build_parser() -> argparse.ArgumentParser:
     size.add_argument("--fraction", type=float, default=None, help="training size as a fraction of the paper's size")
     p.add_argument("--tasks-file", default=None, help=".npz with arrays y0 and yf (B, N): evaluate exactly these tasks")
     _common(p, "runs/compare")
+    _budget_arg(p)
 
     p = sub.add_parser("sweep", help="sample efficiency: fractions 1, 5, 10, 20, 100 %% of the full size")
     _system_args(p, "kuramoto")
     p.add_argument("--methods", default="sedc", help="comma-separated methods (default sedc)")
     p.add_argument("--fractions", default="0.01,0.05,0.1,0.2,1.0")
     _common(p, "runs/sweep")
+    _budget_arg(p)
 
     p = sub.add_parser("ablate", help="full SEDC against w/o DSD, w/o DMD, w/o GSF at 10 %% and 100 %%")
     _system_args(p, "kuramoto")
     _common(p, "runs/ablate")
+    _budget_arg(p)
 
     p = sub.add_parser("linear-check", help="SEDC and DMD's O1 against the analytic minimum-energy control, per GSF round")
     _system_args(p, "oscillator")
     p.add_argument("--train-size", type=int, default=None)
     _common(p, "runs/linear-check")
+    _budget_arg(p)
 
     p = sub.add_parser("dmd-gamma", help="kuramoto γ ∈ {1,2,4}: O1+O2 against O1 only")
     p.add_argument("--train-size", type=int, default=None)
     _common(p, "runs/dmd-gamma")
+    _budget_arg(p)
 
     p = sub.add_parser("dmd-order", help="oscillators linear/quadratic/cubic: single U-Net, DMD, O1 only")
     p.add_argument("--train-size", type=int, default=None)
     _common(p, "runs/dmd-order")
+    _budget_arg(p)
 
     p = sub.add_parser("noise", help="observation noise σ ∈ {0, 1e-3, 1e-2, 1e-1} on training states")
     _system_args(p, "kuramoto")
     p.add_argument("--methods", default="sedc")
     p.add_argument("--train-size", type=int, default=None)
     _common(p, "runs/noise")
+    _budget_arg(p)
 
     p = sub.add_parser("swing", help="39-bus grid recovery after a fault")
     p.add_argument("--methods", default="sedc,decision-diffuser,pid,oracle")
     p.add_argument("--train-size", type=int, default=None)
     _common(p, "runs/swing")
+    _budget_arg(p)
 
     p = sub.add_parser("report", help="regenerate docs/results: every table beside the paper's numbers")
-    p.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated subset of {', '.join(SECTIONS)}")
+    p.add_argument("--sections", default=",".join(SECTIONS),
+                   help=f"comma-separated subset of {', '.join(SECTIONS)}, or unit names such as main-kuramoto")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the units already in --out that ran with the same settings and code version; run the rest")
     _common(p, "docs/results")
     return parser
 
@@ -155,7 +194,7 @@ def cmd_compare(args: argparse.Namespace, argv: Sequence[str]) -> int:
     names = registry.resolve(args.methods, system)
     y0, yf = _tasks(system, args, seeds[0])
     comp = compare(system, names, train_size, y0, yf, seeds=seeds, preset=args.preset, out=Path(args.out), progress=_progress(args),
-                   jobs=args.jobs, threads=args.threads)
+                   jobs=args.jobs, threads=args.threads, budget=_budget(args))
     print(markdown_table(comp.summary["methods"], f"{system.name} — `{_command(argv)}`"))
     print(f"wrote {Path(args.out) / 'results.json'}")
     return 0
@@ -198,7 +237,8 @@ def _dispatch(args: argparse.Namespace, argv: Sequence[str]) -> int:
     out = Path(args.out)
     seeds = _seeds(args)
     progress = _progress(args)
-    kw = dict(preset=args.preset, seeds=seeds, n_tasks=args.tasks, progress=progress, jobs=args.jobs, threads=args.threads)
+    kw = dict(preset=args.preset, seeds=seeds, n_tasks=args.tasks, progress=progress, jobs=args.jobs, threads=args.threads,
+              budget=_budget(args))
     if args.command == "compare":
         return cmd_compare(args, argv)
     if args.command == "sweep":
@@ -211,7 +251,7 @@ def _dispatch(args: argparse.Namespace, argv: Sequence[str]) -> int:
         system = dynamics.make(args.system, **dict(args.param))
         table = experiments.linear_check(system, out, command, preset=args.preset, seed=seeds[0], n_tasks=args.tasks,
                                          train_size=args.train_size, progress=progress,
-                                         jobs=args.jobs, threads=args.threads)
+                                         jobs=args.jobs, threads=args.threads, budget=kw["budget"])
         print(experiments.linear_check_markdown(table))
         print(f"wrote {out / 'results.json'}")
         return 0
@@ -228,7 +268,7 @@ def _dispatch(args: argparse.Namespace, argv: Sequence[str]) -> int:
     elif args.command == "report":
         sections = tuple(x.strip() for x in args.sections.split(",") if x.strip())
         page = report(out, preset=args.preset, seeds=seeds, n_tasks=args.tasks, sections=sections, progress=progress,
-                      jobs=args.jobs, threads=args.threads)
+                      jobs=args.jobs, threads=args.threads, resume=args.resume)
         print(f"wrote {page}")
         return 0
     else:  # argparse restricts the choices; this line is unreachable

@@ -68,16 +68,19 @@ def run_grid(
     progress: Callable[[str], None] | None = print,
     jobs: int = 1,
     threads: int = 1,
+    budget: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run every row's comparison and write the grid's results.json and results.md; ``jobs``
-    worker processes of ``threads`` torch threads each run a row's methods (`harness.compare`)."""
+    worker processes of ``threads`` torch threads each run a row's methods (`harness.compare`);
+    ``budget``: `sedc.SEDCConfig` fields replacing the preset's in the diffusion methods."""
     out = Path(out)
-    table: dict[str, Any] = {"experiment": name, "command": command, "preset": preset, "seeds": seeds, "n_tasks": n_tasks, "rows": {}}
+    table: dict[str, Any] = {"experiment": name, "command": command, "preset": preset, "seeds": seeds, "n_tasks": n_tasks,
+                             **({"budget": dict(budget)} if budget else {}), "rows": {}}
     for row in rows:
         y0, yf = row.tasks if row.tasks is not None else row.system.tasks(n_tasks, seed=task_seed)
         comp = compare(row.system, row.methods, row.train_size, y0, yf, seeds=seeds, preset=preset,
                        out=out / row.label, progress=progress, data_transform=row.data_transform, plots=False,
-                       jobs=jobs, threads=threads)
+                       jobs=jobs, threads=threads, budget=budget)
         table["rows"][row.label] = {"system": row.system.name, "params": row.system.params, "train_size": row.train_size, **row.extra, "methods": comp.summary["methods"]}
     write_json(out / "results.json", table)
     write_text(out / "results.md", grid_markdown(table))
@@ -120,11 +123,12 @@ def _metric(table: dict[str, Any], label: str, method: str, key: str = "target_l
 # ----------------------------------------------------------------------------- experiments
 def sweep(system: dynamics.ControlSystem, methods: list[str], out: Path, command: str, preset: str = "cpu",
           seeds: list[int] = [0], n_tasks: int | None = None, fractions: tuple[float, ...] = (0.01, 0.05, 0.1, 0.2, 1.0),
-          progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1) -> dict[str, Any]:
+          progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
+          budget: dict[str, Any] | None = None) -> dict[str, Any]:
     """Sample efficiency: every method at each fraction of the full training size."""
     full = full_size(system, preset)
     rows = [Row(f"{100 * f:g}%", system, methods, max(2, int(round(f * full))), extra={"fraction": f}) for f in fractions]
-    table = run_grid("sweep", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads)
+    table = run_grid("sweep", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads, budget)
     sizes = [r.train_size for r in rows]
     series = {m: [_metric(table, r.label, m) or np.nan for r in rows] for m in methods}
     line_plot(out / "sweep.png", sizes, series, f"{system.name}: sample efficiency", "training trajectories", "mean target loss [state units²]", logx=True)
@@ -132,12 +136,13 @@ def sweep(system: dynamics.ControlSystem, methods: list[str], out: Path, command
 
 
 def ablate(system: dynamics.ControlSystem, out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0],
-           n_tasks: int | None = None, progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1) -> dict[str, Any]:
+           n_tasks: int | None = None, progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
+           budget: dict[str, Any] | None = None) -> dict[str, Any]:
     """Full SEDC against w/o DSD, w/o DMD, w/o GSF at 10 % and 100 % of the full size."""
     methods = ["sedc", "sedc-no-dsd", "sedc-no-dmd", "sedc-no-gsf"]
     full = full_size(system, preset)
     rows = [Row(f"{100 * f:g}%", system, methods, max(2, int(round(f * full))), extra={"fraction": f}) for f in (0.1, 1.0)]
-    table = run_grid("ablate", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads)
+    table = run_grid("ablate", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads, budget)
     bar_plot(out / "ablate.png", [r.label for r in rows], {m: [_metric(table, r.label, m) for r in rows] for m in methods},
              f"{system.name}: ablation", "mean target loss [state units²]")
     return table
@@ -145,28 +150,30 @@ def ablate(system: dynamics.ControlSystem, out: Path, command: str, preset: str 
 
 def dmd_gamma(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
               gammas: tuple[float, ...] = (1.0, 2.0, 4.0), train_size: int | None = None,
-              progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1) -> dict[str, Any]:
+              progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
+              budget: dict[str, Any] | None = None) -> dict[str, Any]:
     """Kuramoto coupling γ ∈ {1, 2, 4}: DMD with O1 + O2 (`sedc`) against O1 only (`sedc-linear`)."""
     methods = ["sedc", "sedc-linear"]
     rows = []
     for g in gammas:
         system = dynamics.make("kuramoto", gamma=g)
         rows.append(Row(f"gamma={g:g}", system, methods, train_size or default_train_size(system, preset), extra={"gamma": g}))
-    table = run_grid("dmd-gamma", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads)
+    table = run_grid("dmd-gamma", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads, budget)
     line_plot(out / "dmd_gamma.png", list(gammas), {m: [_metric(table, r.label, m) or np.nan for r in rows] for m in methods},
               "kuramoto: DMD modes against coupling γ", "coupling γ [1/s]", "mean target loss [rad²]")
     return table
 
 
 def dmd_order(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
-              train_size: int | None = None, progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1) -> dict[str, Any]:
+              train_size: int | None = None, progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
+              budget: dict[str, Any] | None = None) -> dict[str, Any]:
     """Oscillators of order 1, 2, 3: single U-Net (`sedc-no-dmd`), DMD (`sedc`), O1 only (`sedc-linear`)."""
     methods = ["sedc-no-dmd", "sedc", "sedc-linear"]
     rows = []
     for label, name in (("linear", "oscillator"), ("quadratic", "oscillator_quadratic"), ("cubic", "oscillator_cubic")):
         system = dynamics.make(name)
         rows.append(Row(label, system, methods, train_size or default_train_size(system, preset)))
-    table = run_grid("dmd-order", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads)
+    table = run_grid("dmd-order", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads, budget)
     bar_plot(out / "dmd_order.png", [r.label for r in rows], {m: [_metric(table, r.label, m) for r in rows] for m in methods},
              "oscillators: DMD against nonlinearity order", "mean target loss [state units²]")
     return table
@@ -174,7 +181,8 @@ def dmd_order(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [
 
 def noise(system: dynamics.ControlSystem, out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0],
           n_tasks: int | None = None, sigmas: tuple[float, ...] = (0.0, 1e-3, 1e-2, 1e-1), methods: list[str] | None = None,
-          train_size: int | None = None, progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1) -> dict[str, Any]:
+          train_size: int | None = None, progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
+          budget: dict[str, Any] | None = None) -> dict[str, Any]:
     """Observation noise on the training states: ``y_obs = y + σ ε``, ε ~ N(0, I), drawn per
     seed; the controls are kept. Scores re-simulate in the noiseless system as always."""
     methods = methods or ["sedc"]
@@ -186,7 +194,7 @@ def noise(system: dynamics.ControlSystem, out: Path, command: str, preset: str =
             rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7,)))
             return dynamics.Trajectories(data.y + _s * rng.standard_normal(data.y.shape), data.u)
         rows.append(Row(f"sigma={s:g}", system, methods, train_size or default_train_size(system, preset), data_transform=transform, extra={"sigma": s}))
-    table = run_grid("noise", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads)
+    table = run_grid("noise", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads, budget)
     xs = [max(s, 1e-4) for s in sigmas]
     line_plot(out / "noise.png", xs, {m: [_metric(table, r.label, m) or np.nan for r in rows] for m in methods},
               f"{system.name}: observation noise on training states (σ = 0 drawn at 1e-4)", "noise σ [state units]",
@@ -196,12 +204,13 @@ def noise(system: dynamics.ControlSystem, out: Path, command: str, preset: str =
 
 def swing(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
           methods: list[str] | None = None, train_size: int | None = None,
-          progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1) -> dict[str, Any]:
+          progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
+          budget: dict[str, Any] | None = None) -> dict[str, Any]:
     """New England 39-bus recovery after a fault: SEDC against DecisionDiffuser and the others."""
     system = dynamics.make("swing39")
     methods = methods or ["sedc", "decision-diffuser", "pid", "oracle"]
     row = Row("swing39", system, methods, train_size or default_train_size(system, preset))
-    table = run_grid("swing", [row], out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads)
+    table = run_grid("swing", [row], out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads, budget)
     # frequency deviations of task 0 over time, per method
     from .plots import plt
 
@@ -221,13 +230,13 @@ def swing(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0], 
 
 def _linear_variant(system: dynamics.LinearSystem, variant: str, data: dynamics.Trajectories, y0: np.ndarray,
                     yf: np.ndarray, star: np.ndarray, j_star: np.ndarray, preset: str, seed: int,
-                    progress: bool) -> list[dict[str, float]]:
+                    progress: bool, budget: dict[str, Any] | None = None) -> list[dict[str, float]]:
     """One linear-check variant: fit with GSF, scoring the tasks after round 0 and every round."""
     import sedc
     from dynamics.metrics import evaluate
 
     n_tasks = y0.shape[0]
-    model = sedc.from_name(variant, system, preset=preset, seed=seed)
+    model = sedc.from_name(variant, system, preset=preset, seed=seed, budget=budget)
     rounds: list[dict[str, float]] = []
 
     def record(round_index: int, m: Any) -> None:
@@ -251,7 +260,8 @@ def _linear_variant(system: dynamics.LinearSystem, variant: str, data: dynamics.
 
 def linear_check(system: dynamics.LinearSystem, out: Path, command: str, preset: str = "cpu", seed: int = 0,
                  n_tasks: int | None = None, train_size: int | None = None, variants: tuple[str, ...] = ("sedc", "sedc-linear"),
-                 progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1) -> dict[str, Any]:
+                 progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
+                 budget: dict[str, Any] | None = None) -> dict[str, Any]:
     """SEDC's controls and DMD's linear mode O1 against the analytic minimum-energy control.
 
     On a `LinearSystem` the exact optimum ``u*`` (`classical.MinimumEnergy`, ZOH-exact) and its
@@ -282,8 +292,9 @@ def linear_check(system: dynamics.LinearSystem, out: Path, command: str, preset:
     data = system.dataset(train_size or default_train_size(system, preset), seed=seed)
     table: dict[str, Any] = {"experiment": "linear-check", "command": command, "system": system.name, "params": system.params,
                              "preset": preset, "seed": seed, "n_tasks": n_tasks, "train_size": len(data),
-                             "min_energy": {"energy": float(j_star.mean())}, "variants": {}}
-    args = [(system, v, data, y0, yf, star, j_star, preset, seed, progress is not None) for v in variants]
+                             "min_energy": {"energy": float(j_star.mean())}, **({"budget": dict(budget)} if budget else {}),
+                             "variants": {}}
+    args = [(system, v, data, y0, yf, star, j_star, preset, seed, progress is not None, budget) for v in variants]
     if jobs == 1:
         rounds = [_linear_variant(*a) for a in args]
     else:

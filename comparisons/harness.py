@@ -87,6 +87,7 @@ def run_method(
     seed: int = 0,
     controller: Any = None,
     trained: dict[str, tuple[Any, float, str]] | None = None,
+    budget: dict[str, Any] | None = None,
 ) -> MethodResult:
     """Build (unless ``controller`` is given), fit and plan one method; score it by
     re-simulation. Never raises for the method's own failures: they become the status.
@@ -95,11 +96,12 @@ def run_method(
     ``training_key()`` and ``adopt(other)`` (SEDC's variants that differ only in planning,
     e.g. ``sedc`` and ``sedc-cl``) takes the weights of an earlier method with the same key
     instead of training again; its ``train_seconds`` are that training's, and
-    ``info["shared_training"]`` names the method that trained."""
+    ``info["shared_training"]`` names the method that trained. ``budget`` goes to
+    `methods.build` (diffusion methods' config fields)."""
     B, T, M = y0.shape[0], system.horizon, system.control_dim
     shared = None
     try:
-        ctrl = controller if controller is not None else registry.build(name, system, preset, seed)
+        ctrl = controller if controller is not None else registry.build(name, system, preset, seed, budget)
         key = ctrl.training_key() if trained is not None and hasattr(ctrl, "training_key") else None
         if key is not None and key in trained:
             donor, train_seconds, shared = trained[key]
@@ -240,6 +242,7 @@ def compare(
     plots: bool = True,
     jobs: int = 1,
     threads: int = 1,
+    budget: dict[str, Any] | None = None,
 ) -> Comparison:
     """Train every method on ``system.dataset(train_size, seed)`` and score it on the tasks.
 
@@ -250,7 +253,9 @@ def compare(
     training data (observation noise, say) before every method sees it. With ``out`` the run
     writes results.json, results.md, controls/<method>.npz and the PNG plots there.
     ``jobs > 1`` runs the methods in that many worker processes with ``threads`` torch threads
-    each (see the module docstring); the results are those of ``jobs = 1``.
+    each (see the module docstring); the results are those of ``jobs = 1``. ``budget``:
+    `sedc.SEDCConfig` fields replacing the preset's in every diffusion method (`methods.build`);
+    it is recorded in the summary.
     """
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ValueError(f"jobs must be a positive int; got {jobs!r}")
@@ -277,12 +282,12 @@ def compare(
             for name in names:
                 if progress:
                     progress(f"[{system.name} seed {seed}] {name} ...")
-                r = run_method(name, system, data, y0, yf, preset=preset, seed=seed, trained=trained)
+                r = run_method(name, system, data, y0, yf, preset=preset, seed=seed, trained=trained, budget=budget)
                 results[name].append(r)
                 report(r)
         else:
             done = _run_parallel(system, names, data, y0, yf, preset, seed, jobs, threads, report,
-                                 (lambda msg: progress(f"[{system.name} seed {seed}] {msg}")) if progress else None)
+                                 (lambda msg: progress(f"[{system.name} seed {seed}] {msg}")) if progress else None, budget)
             for name in names:
                 results[name].append(done[name])
     summary = {
@@ -292,6 +297,7 @@ def compare(
         "n_tasks": int(y0.shape[0]),
         "train_size": int(train_size),
         "preset": preset,
+        **({"budget": dict(budget)} if budget else {}),
         "methods": {n: summarize(rs) for n, rs in results.items()},
     }
     comp = Comparison(system, y0, yf, results, summary)
@@ -300,13 +306,14 @@ def compare(
     return comp
 
 
-def _groups(system: dynamics.ControlSystem, names: list[str], preset: str, seed: int) -> list[list[str]]:
+def _groups(system: dynamics.ControlSystem, names: list[str], preset: str, seed: int,
+            budget: dict[str, Any] | None = None) -> list[list[str]]:
     """Methods grouped by shared training (`run_method`'s ``training_key``), in first-seen order."""
     keyed: dict[str, list[str]] = {}
     groups: list[list[str]] = []
     for name in names:
         try:
-            ctrl = registry.build(name, system, preset, seed)
+            ctrl = registry.build(name, system, preset, seed, budget)
             key = ctrl.training_key() if hasattr(ctrl, "training_key") else None
         except Exception:  # the failure is reported when the method runs
             key = None
@@ -334,30 +341,32 @@ def worker_pool(jobs: int, threads: int) -> ProcessPoolExecutor:
 
 
 def _run_group(system: dynamics.ControlSystem, names: list[str], data: dynamics.Trajectories, y0: np.ndarray,
-               yf: np.ndarray, preset: str, seed: int, announce: str | None) -> list[MethodResult]:
+               yf: np.ndarray, preset: str, seed: int, announce: str | None,
+               budget: dict[str, Any] | None = None) -> list[MethodResult]:
     """Worker: the methods of one group in order, sharing their training."""
     trained: dict[str, tuple[Any, float, str]] = {}
     out = []
     for name in names:
         if announce is not None:
             print(f"{announce} {name} ...", file=sys.stderr, flush=True)
-        out.append(run_method(name, system, data, y0, yf, preset=preset, seed=seed, trained=trained))
+        out.append(run_method(name, system, data, y0, yf, preset=preset, seed=seed, trained=trained, budget=budget))
     return out
 
 
 def _run_parallel(system: dynamics.ControlSystem, names: list[str], data: dynamics.Trajectories, y0: np.ndarray,
                   yf: np.ndarray, preset: str, seed: int, jobs: int, threads: int,
-                  report: Callable[[MethodResult], None], progress: Callable[[str], None] | None) -> dict[str, MethodResult]:
+                  report: Callable[[MethodResult], None], progress: Callable[[str], None] | None,
+                  budget: dict[str, Any] | None = None) -> dict[str, MethodResult]:
     """`compare`'s ``jobs > 1`` path: groups in worker processes, run-time registrations here.
     Diffusion models (the longest trainings) are submitted first."""
     reg = registry.registry()
     builtin = [n for n in names if reg[n].family != "extra"]
     extra = [n for n in names if reg[n].family == "extra"]
-    groups = sorted(_groups(system, builtin, preset, seed), key=lambda g: reg[g[0]].family != "diffusion")
+    groups = sorted(_groups(system, builtin, preset, seed, budget), key=lambda g: reg[g[0]].family != "diffusion")
     done: dict[str, MethodResult] = {}
     announce = f"[{system.name} seed {seed}]" if progress else None
     with worker_pool(min(jobs, max(len(groups), 1)), threads) as pool:
-        futures = {pool.submit(_run_group, system, g, data, y0, yf, preset, seed, announce): g for g in groups}
+        futures = {pool.submit(_run_group, system, g, data, y0, yf, preset, seed, announce, budget): g for g in groups}
         for fut in as_completed(futures):
             try:
                 rs = fut.result()

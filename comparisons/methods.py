@@ -49,7 +49,7 @@ def _sedc_methods() -> dict[str, Method]:
     return {
         name: Method(
             name,
-            (lambda system, preset, seed, _n=name: sedc.from_name(_n, system, preset=preset, seed=seed)),
+            (lambda system, preset, seed, budget=None, _n=name: sedc.from_name(_n, system, preset=preset, seed=seed, budget=budget)),
             (lambda system: True),
             "diffusion",
         )
@@ -100,9 +100,14 @@ def resolve(spec: str | list[str], system: dynamics.ControlSystem) -> list[str]:
     return out
 
 
-def build(name: str, system: dynamics.ControlSystem, preset: str = "cpu", seed: int = 0) -> Any:
-    """The controller for method ``name`` on ``system``."""
+def build(name: str, system: dynamics.ControlSystem, preset: str = "cpu", seed: int = 0,
+          budget: dict[str, Any] | None = None) -> Any:
+    """The controller for method ``name`` on ``system``. ``budget``: `sedc.SEDCConfig` fields
+    that replace the preset's in every diffusion method (`sedc.from_name`); the classical and
+    extra methods ignore it."""
     reg = registry()
     if name not in reg:
         raise ValueError(f"unknown method {name!r}; expected one of {', '.join(reg)}")
+    if budget and reg[name].family == "diffusion":
+        return reg[name].factory(system, preset, seed, budget=budget)
     return reg[name].factory(system, preset, seed)

@@ -1,20 +1,38 @@
 """`report`: regenerate the reproduction page, every table beside the seed paper's numbers.
 
-``python -m comparisons report --preset cpu`` runs each section below into
-``docs/results/<section>/`` (results.json, results.md, plots) and writes
-``docs/results/README.md``: per section the command, preset and seeds, our numbers, the
-paper's, and their ratio; and a summary per system stating whether SEDC beats every
-baseline that ran, by how much, and its energy against the true-model oracle.
+``python -m comparisons report --preset cpu`` runs the report's **units** (`UNITS`: one per
+system of the main comparison, of the ablation and of the noise study; one for each other
+experiment) into ``docs/results/<unit>/`` (results.json, results.md, plots) and writes
+``docs/results/README.md``: per table the command, preset and seeds, our numbers, the paper's
+and their ratio; a summary per system stating whether SEDC beats every baseline that ran, by
+how much, and its energy against the true-model oracle; and the time every unit took.
 
-Every number on the page comes from this run; nothing is typed in except the paper's values
-(`comparisons.paper`). The systems follow this toolkit's cards, which fix details the paper
-leaves open, so absolute numbers need not match the paper's.
+Every number on the page comes from the units' runs; nothing is typed in except the paper's
+values (`comparisons.paper`). The systems follow this toolkit's cards, which fix details the
+paper leaves open, so absolute numbers need not match the paper's.
+
+**Resuming.** Each finished unit leaves ``<out>/units/<unit>.json``: its data, its seconds,
+when it finished, the settings (preset, seeds, tasks) and `code_version`, a hash of every
+source file that can change a number. ``--resume`` keeps a unit whose record matches the
+current settings and code and runs the rest, so a long report can be produced in several
+sittings without mixing code versions; without it the folder is emptied and everything
+runs. The page's time is the sum of the units' own seconds.
+
+**Budget.** The main comparison runs the methods of the paper's main table, the NMPC and the
+oracle (`MAIN_METHODS`); SEDC's variants appear in the ablation. `TASKS` may give a unit
+fewer tasks than the preset's (the burgers oracle takes minutes per task), and `BUDGETS` may
+shorten its diffusion methods' training (`REDUCED`); the page names each unit's tasks and
+budget, and its command reproduces them (``--budget FIELD=VALUE``).
 """
 
 from __future__ import annotations
 
+import datetime
+import hashlib
+import json
 import shutil
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -26,6 +44,91 @@ from .harness import compare, fmt, markdown_table, write_json, write_text
 
 SECTIONS = ("main", "sweep", "ablate", "dmd-gamma", "dmd-order", "rank-deficient", "nonaffine", "noise", "linear-check")
 MAIN_SYSTEMS = ("pendulum", "kuramoto", "burgers", "swing39")
+ABLATE_SYSTEMS = ("burgers", "kuramoto", "pendulum")
+NOISE_SYSTEMS = ("kuramoto", "burgers")
+#: Methods of the main comparison: the paper's main table, then the true-model NMPC and oracle
+#: (the MPC table and the summary's energy ratio). Those that do not apply to a system are left out.
+MAIN_METHODS = ("pid", "bppo", "bc", "decision-diffuser", "rdm", "diffphycon", "adaptdiffuser", "sedc", "nmpc", "oracle")
+#: Tasks per unit where a preset's default (`experiments.TASKS`) would not fit the report's budget.
+TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 10}}
+#: Shorter training for the diffusion methods of the tables that train many models
+#: (`sedc.from_name`'s ``budget``: it replaces the preset's fields except where a method fixes
+#: them). At preset cpu one SEDC model with GSF takes 11 min (kuramoto), 42 min (pendulum) and
+#: 74 min (burgers) on one core of this two-core machine (`python bench/sedc.py`), and the
+#: ablation alone trains 8 per system: these tables train for 1000 steps with one GSF round
+#: of 100 plans instead of 2500 steps and three rounds of 300. On burgers the main table's
+#: GSF rounds plan 100 trajectories instead of 300 (most of its training time is that sampling).
+REDUCED: dict[str, Any] = {"train_steps": 1000, "inverse_steps": 1200, "gsf_rounds": 1, "gsf_samples": 100, "gsf_max_steps": 200}
+BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
+    "cpu": {
+        "main-burgers": {"gsf_samples": 100},
+        **{u: REDUCED for u in ("sweep", "dmd-gamma", "dmd-order", *(f"ablate-{n}" for n in ABLATE_SYSTEMS),
+                               *(f"noise-{n}" for n in NOISE_SYSTEMS))},
+    },
+}
+#: Source folders whose files enter `code_version` (the report's own text and the paper's
+#: numbers do not change a measured figure and are left out).
+_CODE_PACKAGES = ("dynamics", "sedc", "classical", "comparisons")
+_PRESENTATION = {"comparisons/report.py", "comparisons/paper.py", "comparisons/cli.py", "comparisons/__main__.py", "comparisons/plots.py"}
+
+
+def code_version() -> str:
+    """First 12 hex digits of the SHA-256 over every file of `_CODE_PACKAGES` (path and bytes,
+    sorted by path; caches and the presentation modules left out)."""
+    import importlib
+
+    h = hashlib.sha256()
+    for pkg in _CODE_PACKAGES:
+        root = Path(importlib.import_module(pkg).__file__).parent
+        for f in sorted(root.rglob("*")):
+            rel = f"{pkg}/{f.relative_to(root).as_posix()}"
+            if not f.is_file() or "__pycache__" in f.parts or f.suffix == ".pyc" or rel in _PRESENTATION:
+                continue
+            h.update(rel.encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:12]
+
+
+@dataclass(frozen=True)
+class Context:
+    """What every unit runs with: ``out`` the report folder, the preset, seeds and default
+    task count, worker processes ``jobs`` of ``threads`` torch threads, and a progress sink."""
+
+    out: Path
+    preset: str
+    seeds: list[int]
+    n_tasks: int
+    jobs: int
+    threads: int
+    progress: Callable[[str], None] | None
+
+    def tasks(self, unit: str) -> int:
+        """Tasks of ``unit``: the budget's (`TASKS`) if it names one below ``n_tasks``, else ``n_tasks``."""
+        return min(self.n_tasks, TASKS.get(self.preset, {}).get(unit, self.n_tasks))
+
+    def budget(self, unit: str) -> dict[str, Any] | None:
+        """The diffusion methods' training budget of ``unit`` (`BUDGETS`), or None for the preset's own."""
+        return BUDGETS.get(self.preset, {}).get(unit) or None
+
+    def common(self, unit: str) -> str:
+        """The command-line options that reproduce ``unit``'s settings."""
+        flags = "".join(f" --budget {k}={v}" for k, v in (self.budget(unit) or {}).items())
+        return f"--preset {self.preset} --seeds {','.join(map(str, self.seeds))} --tasks {self.tasks(unit)}{flags}"
+
+    def kw(self, unit: str) -> dict[str, Any]:
+        return dict(preset=self.preset, seeds=self.seeds, n_tasks=self.tasks(unit), progress=self.progress,
+                    jobs=self.jobs, threads=self.threads, budget=self.budget(unit))
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One resumable piece of the report: ``run(ctx) -> data`` (JSON-able), ``render(data) ->``
+    markdown; ``section`` is the `SECTIONS` name it belongs to."""
+
+    name: str
+    section: str
+    run: Callable[[Context], dict[str, Any]]
+    render: Callable[[dict[str, Any]], str]
 
 
 def _ratio(ours: float | None, theirs: float | None) -> str:
@@ -34,35 +137,158 @@ def _ratio(ours: float | None, theirs: float | None) -> str:
     return f"{ours / theirs:.2g}×"
 
 
-def _main_section(out: Path, preset: str, seeds: list[int], n_tasks: int, progress: Any, jobs: int = 1,
-                  threads: int = 1) -> tuple[str, dict[str, Any]]:
-    lines = ["## Main comparison", ""]
-    summaries: dict[str, Any] = {}
-    for name in MAIN_SYSTEMS:
+# ------------------------------------------------------------------------------- units
+def _main_unit(name: str) -> Unit:
+    unit = f"main-{name}"
+
+    def run(ctx: Context) -> dict[str, Any]:
         system = dynamics.make(name)
-        methods = registry.resolve("all", system)
-        y0, yf = system.tasks(n_tasks, seed=seeds[0])
-        size = experiments.default_train_size(system, preset)
-        comp = compare(system, methods, size, y0, yf, seeds=seeds, preset=preset, out=out / name, progress=progress,
-                       jobs=jobs, threads=threads)
-        summaries[name] = comp.summary
-        cmd = f"python -m comparisons compare --system {name} --methods all --preset {preset} --seeds {','.join(map(str, seeds))} --tasks {n_tasks} --train-size {size}"
-        lines += [f"### {name}", "", f"Command: `{cmd}`", "",
-                  "| method | target loss (ours) | energy (ours) | paper target loss | paper energy | ours/paper (loss) | train s | plan s | status |",
-                  "|---|---|---|---|---|---|---|---|---|"]
-        ref = paper.MAIN.get(name, {})
-        for m, s in comp.summary["methods"].items():
+        applicable = registry.resolve("all", system)
+        methods = [m for m in MAIN_METHODS if m in applicable]
+        n = ctx.tasks(unit)
+        y0, yf = system.tasks(n, seed=ctx.seeds[0])
+        size = experiments.default_train_size(system, ctx.preset)
+        comp = compare(system, methods, size, y0, yf, seeds=ctx.seeds, preset=ctx.preset, out=ctx.out / unit,
+                       progress=ctx.progress, jobs=ctx.jobs, threads=ctx.threads, budget=ctx.budget(unit))
+        cmd = (f"python -m comparisons compare --system {name} --methods {','.join(methods)} "
+               f"{ctx.common(unit)} --train-size {size}")
+        return {"system": name, "command": cmd, "summary": comp.summary}
+
+    def render(data: dict[str, Any]) -> str:
+        summary = data["summary"]
+        lines = [f"### {data['system']}", "", f"Command: `{data['command']}` — {summary['n_tasks']} tasks, "
+                 f"{summary['train_size']} training trajectories.", "",
+                 "| method | target loss (ours) | energy (ours) | paper target loss | paper energy | ours/paper (loss) | train s | plan s | status |",
+                 "|---|---|---|---|---|---|---|---|---|"]
+        ref = paper.MAIN.get(data["system"], {})
+        for m, s in summary["methods"].items():
             p = ref.get(m)
-            lines.append(
-                f"| {m} | {fmt(s['target_loss'], s['target_loss_se'])} | {fmt(s['energy'], s['energy_se'])} | "
-                f"{p[0]:.3g} | {p[1]:.3g} | {_ratio(s['target_loss'], p[0])} | " if p else
-                f"| {m} | {fmt(s['target_loss'], s['target_loss_se'])} | {fmt(s['energy'], s['energy_se'])} | — | — | — | "
-            )
-            lines[-1] += f"{s['train_seconds']:.1f} | {s['plan_seconds']:.2f} | {s['status']} |"
-        lines.append("")
-    return "\n".join(lines), summaries
+            head = f"| {m} | {fmt(s['target_loss'], s['target_loss_se'])} | {fmt(s['energy'], s['energy_se'])} | "
+            head += f"{p[0]:.3g} | {p[1]:.3g} | {_ratio(s['target_loss'], p[0])} | " if p else "— | — | — | "
+            lines.append(head + f"{s['train_seconds']:.1f} | {s['plan_seconds']:.2f} | {s['status']} |")
+        return "\n".join(lines) + "\n"
+
+    return Unit(unit, "main", run, render)
 
 
+def _grid_with_paper(table: dict[str, Any], ref: Callable[[str, str], float | None]) -> str:
+    lines = [experiments.grid_markdown(table), "Beside the paper (target loss, ours / paper):", "",
+             "| row | method | ours | paper | ratio |", "|---|---|---|---|---|"]
+    for label, row in table["rows"].items():
+        for m, s in row["methods"].items():
+            p = ref(label, m)
+            lines.append(f"| {label} | {m} | {fmt(s['target_loss'], s['target_loss_se'])} | {'—' if p is None else f'{p:.3g}'} | {_ratio(s['target_loss'], p)} |")
+    return "\n".join(lines) + "\n"
+
+
+def _ablate_unit(name: str) -> Unit:
+    unit = f"ablate-{name}"
+
+    def run(ctx: Context) -> dict[str, Any]:
+        return experiments.ablate(dynamics.make(name), ctx.out / unit, f"python -m comparisons ablate --system {name} {ctx.common(unit)}", **ctx.kw(unit))
+
+    def render(table: dict[str, Any]) -> str:
+        ref = paper.ABLATION[name]
+        return f"### {name}\n\n" + _grid_with_paper(table, lambda label, m: ref.get(m, (None, None))[0 if label == "10%" else 1])
+
+    return Unit(unit, "ablate", run, render)
+
+
+def _noise_unit(name: str) -> Unit:
+    unit = f"noise-{name}"
+    index = {"sigma=0": 0, "sigma=0.001": 1, "sigma=0.01": 2, "sigma=0.1": 3}
+
+    def run(ctx: Context) -> dict[str, Any]:
+        return experiments.noise(dynamics.make(name), ctx.out / unit, f"python -m comparisons noise --system {name} {ctx.common(unit)}", **ctx.kw(unit))
+
+    def render(table: dict[str, Any]) -> str:
+        return f"### {name}\n\n" + _grid_with_paper(table, lambda label, m: paper.NOISE[name][index[label]] if m == "sedc" else None)
+
+    return Unit(unit, "noise", run, render)
+
+
+def _sweep_run(ctx: Context) -> dict[str, Any]:
+    return experiments.sweep(dynamics.make("kuramoto"), ["sedc"], ctx.out / "sweep",
+                             f"python -m comparisons sweep --system kuramoto {ctx.common('sweep')}", **ctx.kw("sweep"))
+
+
+def _gamma_run(ctx: Context) -> dict[str, Any]:
+    return experiments.dmd_gamma(ctx.out / "dmd-gamma", f"python -m comparisons dmd-gamma {ctx.common('dmd-gamma')}", **ctx.kw("dmd-gamma"))
+
+
+def _gamma_render(table: dict[str, Any]) -> str:
+    index = {"gamma=1": 0, "gamma=2": 1, "gamma=4": 2}
+    return _grid_with_paper(table, lambda label, m: paper.DMD_GAMMA[m][index[label]] if m in paper.DMD_GAMMA else None)
+
+
+def _order_run(ctx: Context) -> dict[str, Any]:
+    return experiments.dmd_order(ctx.out / "dmd-order", f"python -m comparisons dmd-order {ctx.common('dmd-order')}", **ctx.kw("dmd-order"))
+
+
+def _dsd_unit(section: str, name: str) -> Unit:
+    def run(ctx: Context) -> dict[str, Any]:
+        system = dynamics.make(name)
+        methods = ["sedc", "sedc-no-dsd"] + (["min-energy"] if isinstance(system, dynamics.LinearSystem) else ["oracle"])
+        size = experiments.default_train_size(system, ctx.preset)
+        y0, yf = system.tasks(ctx.tasks(section), seed=ctx.seeds[0])
+        comp = compare(system, methods, size, y0, yf, seeds=ctx.seeds, preset=ctx.preset, out=ctx.out / section,
+                       progress=ctx.progress, jobs=ctx.jobs, threads=ctx.threads, budget=ctx.budget(section))
+        cmd = f"python -m comparisons compare --system {name} --methods {','.join(methods)} {ctx.common(section)} --train-size {size}"
+        return {"system": name, "command": cmd, "summary": comp.summary}
+
+    def render(data: dict[str, Any]) -> str:
+        ms = data["summary"]["methods"]
+        cut = ""
+        if ms["sedc"]["status"] == "ok" and ms["sedc-no-dsd"]["status"] == "ok" and ms["sedc-no-dsd"]["target_loss"]:
+            cut = f"Measured: DSD changes the target loss by {100 * (ms['sedc']['target_loss'] / ms['sedc-no-dsd']['target_loss'] - 1):+.1f} % against joint diffusion."
+        return (f"## {name}: DSD against joint diffusion\n\nCommand: `{data['command']}`\n\n" + markdown_table(ms)
+                + f"\nThe paper: {paper.CLAIMS[name]}. {cut}\n")
+
+    return Unit(section, section, run, render)
+
+
+def _linear_run(ctx: Context) -> dict[str, Any]:
+    n = ctx.tasks("linear-check")
+    return experiments.linear_check(
+        dynamics.make("oscillator"), ctx.out / "linear-check",
+        f"python -m comparisons linear-check --system oscillator --preset {ctx.preset} --seed {ctx.seeds[0]} --tasks {n}"
+        + "".join(f" --budget {k}={v}" for k, v in (ctx.budget("linear-check") or {}).items()),
+        preset=ctx.preset, seed=ctx.seeds[0], n_tasks=n, progress=ctx.progress, jobs=ctx.jobs, threads=ctx.threads,
+        budget=ctx.budget("linear-check"))
+
+
+def _linear_render(table: dict[str, Any]) -> str:
+    return ("## DMD's linear mode against the analytic minimum-energy control\n\n" + experiments.linear_check_markdown(table)
+            + f"\nThe paper on GSF: {paper.CLAIMS['gsf']}.\n")
+
+
+UNITS: tuple[Unit, ...] = (
+    *(_main_unit(n) for n in MAIN_SYSTEMS),
+    Unit("sweep", "sweep", _sweep_run, lambda t: "## Sample efficiency (kuramoto)\n\n" + experiments.grid_markdown(t)),
+    *(_ablate_unit(n) for n in ABLATE_SYSTEMS),
+    Unit("dmd-gamma", "dmd-gamma", _gamma_run, lambda t: "## DMD and coupling γ (kuramoto)\n\n" + _gamma_render(t)),
+    Unit("dmd-order", "dmd-order", _order_run,
+         lambda t: "## DMD and nonlinearity order (oscillators)\n\n" + _grid_with_paper(t, lambda label, m: paper.DMD_ORDER[label].get(m))),
+    _dsd_unit("rank-deficient", "rank_deficient"),
+    _dsd_unit("nonaffine", "nonaffine_mimo"),
+    *(_noise_unit(n) for n in NOISE_SYSTEMS),
+    Unit("linear-check", "linear-check", _linear_run, _linear_render),
+)
+SECTION_TITLES = {"main": "## Main comparison", "ablate": "## Ablation", "noise": "## Observation noise on training states"}
+
+
+def select_units(names: tuple[str, ...]) -> list[Unit]:
+    """The units of ``names`` (section names such as ``main``, or unit names such as
+    ``main-kuramoto``), in report order; unknown names raise ValueError."""
+    known = {u.name for u in UNITS} | set(SECTIONS)
+    unknown = sorted(set(names) - known)
+    if unknown:
+        raise ValueError(f"unknown report section(s) {', '.join(unknown)}; expected some of {', '.join(SECTIONS)} "
+                         f"or units {', '.join(u.name for u in UNITS)}")
+    return [u for u in UNITS if u.name in names or u.section in names]
+
+
+# ------------------------------------------------------------------------------- page
 def verdicts(summaries: dict[str, Any]) -> str:
     """Per system: does SEDC beat every baseline that ran, by how much; energy vs the oracle."""
     lines = ["## Summary", ""]
@@ -91,106 +317,6 @@ def verdicts(summaries: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _grid_with_paper(table: dict[str, Any], ref: Callable[[str, str], float | None]) -> str:
-    lines = [experiments.grid_markdown(table), "Beside the paper (target loss, ours / paper):", "",
-             "| row | method | ours | paper | ratio |", "|---|---|---|---|---|"]
-    for label, row in table["rows"].items():
-        for m, s in row["methods"].items():
-            p = ref(label, m)
-            lines.append(f"| {label} | {m} | {fmt(s['target_loss'], s['target_loss_se'])} | {'—' if p is None else f'{p:.3g}'} | {_ratio(s['target_loss'], p)} |")
-    return "\n".join(lines) + "\n"
-
-
-def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
-           sections: tuple[str, ...] = SECTIONS, progress: Callable[[str], None] | None = print, jobs: int = 1,
-           threads: int = 1) -> Path:
-    """Regenerate ``out`` from scratch (the folder is emptied first) and return the page's path;
-    ``jobs`` worker processes of ``threads`` torch threads run each comparison's methods."""
-    out = Path(out)
-    unknown = sorted(set(sections) - set(SECTIONS))
-    if unknown:
-        raise ValueError(f"unknown report section(s) {', '.join(unknown)}; expected some of {', '.join(SECTIONS)}")
-    if out.exists() and any(out.iterdir()):
-        if not (out / "timings.json").exists():
-            raise ValueError(f"refusing to clear {out}: it is not empty and holds no earlier report (timings.json)")
-        shutil.rmtree(out)
-    out.mkdir(parents=True)
-    n_tasks = n_tasks or experiments.TASKS[preset]
-    seed_arg = ",".join(map(str, seeds))
-    common = f"--preset {preset} --seeds {seed_arg} --tasks {n_tasks}"
-    parts: list[str] = []
-    timings: dict[str, float] = {}
-    summaries: dict[str, Any] = {}
-    start_all = time.perf_counter()
-    kw = dict(preset=preset, seeds=seeds, n_tasks=n_tasks, progress=progress, jobs=jobs, threads=threads)
-    for section in sections:
-        start = time.perf_counter()
-        if section == "main":
-            text, summaries = _main_section(out / "main", preset, seeds, n_tasks, progress, jobs, threads)
-            parts.append(text)
-        elif section == "sweep":
-            system = dynamics.make("kuramoto")
-            t = experiments.sweep(system, ["sedc"], out / "sweep", f"python -m comparisons sweep --system kuramoto {common}", **kw)
-            parts.append("## Sample efficiency (kuramoto)\n\n" + experiments.grid_markdown(t))
-        elif section == "ablate":
-            text = ["## Ablation", ""]
-            for name in ("burgers", "kuramoto", "pendulum"):
-                t = experiments.ablate(dynamics.make(name), out / "ablate" / name, f"python -m comparisons ablate --system {name} {common}", **kw)
-                ref = paper.ABLATION[name]
-                text.append(_grid_with_paper(t, lambda label, m, _r=ref: _r.get(m, (None, None))[0 if label == "10%" else 1]))
-            parts.append("\n".join(text))
-        elif section == "dmd-gamma":
-            t = experiments.dmd_gamma(out / "dmd-gamma", f"python -m comparisons dmd-gamma {common}", **kw)
-            index = {"gamma=1": 0, "gamma=2": 1, "gamma=4": 2}
-            parts.append("## DMD and coupling γ (kuramoto)\n\n" + _grid_with_paper(t, lambda label, m: paper.DMD_GAMMA[m][index[label]] if m in paper.DMD_GAMMA else None))
-        elif section == "dmd-order":
-            t = experiments.dmd_order(out / "dmd-order", f"python -m comparisons dmd-order {common}", **kw)
-            parts.append("## DMD and nonlinearity order (oscillators)\n\n" + _grid_with_paper(t, lambda label, m: paper.DMD_ORDER[label].get(m)))
-        elif section in ("rank-deficient", "nonaffine"):
-            name = "rank_deficient" if section == "rank-deficient" else "nonaffine_mimo"
-            system = dynamics.make(name)
-            methods = ["sedc", "sedc-no-dsd"] + (["min-energy"] if isinstance(system, dynamics.LinearSystem) else ["oracle"])
-            size = experiments.default_train_size(system, preset)
-            y0, yf = system.tasks(n_tasks, seed=seeds[0])
-            comp = compare(system, methods, size, y0, yf, seeds=seeds, preset=preset, out=out / section, progress=progress,
-                           jobs=jobs, threads=threads)
-            ms = comp.summary["methods"]
-            claim = paper.CLAIMS[name]
-            cut = ""
-            if ms["sedc"]["status"] == "ok" and ms["sedc-no-dsd"]["status"] == "ok" and ms["sedc-no-dsd"]["target_loss"]:
-                cut = f"Measured: DSD changes the target loss by {100 * (ms['sedc']['target_loss'] / ms['sedc-no-dsd']['target_loss'] - 1):+.1f} % against joint diffusion."
-            cmd = f"python -m comparisons compare --system {name} --methods {','.join(methods)} {common} --train-size {size}"
-            parts.append(f"## {name}: DSD against joint diffusion\n\nCommand: `{cmd}`\n\n" + markdown_table(ms) + f"\nThe paper: {claim}. {cut}\n")
-        elif section == "noise":
-            text = ["## Observation noise on training states", ""]
-            for name in ("kuramoto", "burgers"):
-                t = experiments.noise(dynamics.make(name), out / "noise" / name, f"python -m comparisons noise --system {name} {common}", **kw)
-                index = {"sigma=0": 0, "sigma=0.001": 1, "sigma=0.01": 2, "sigma=0.1": 3}
-                text.append(_grid_with_paper(t, lambda label, m, _n=name: paper.NOISE[_n][index[label]] if m == "sedc" else None))
-            parts.append("\n".join(text))
-        elif section == "linear-check":
-            t = experiments.linear_check(dynamics.make("oscillator"), out / "linear-check", f"python -m comparisons linear-check --system oscillator --preset {preset} --seed {seeds[0]} --tasks {n_tasks}",
-                                         preset=preset, seed=seeds[0], n_tasks=n_tasks, progress=progress)
-            parts.append("## DMD's linear mode against the analytic minimum-energy control\n\n" + experiments.linear_check_markdown(t)
-                         + f"\nThe paper on GSF: {paper.CLAIMS['gsf']}.\n")
-        timings[section] = time.perf_counter() - start
-    total = time.perf_counter() - start_all
-    header = [
-        "# Reproduction report", "",
-        f"Regenerated by `python -m comparisons report --preset {preset} --seeds {seed_arg} --tasks {n_tasks}` "
-        f"in {total / 60:.1f} min on this machine ({', '.join(f'{k} {v / 60:.1f} min' for k, v in timings.items())}).",
-        "Every number below comes from that run; the paper's numbers are quoted beside ours. The systems follow this "
-        "toolkit's cards, which fix details the paper leaves open, so absolute numbers need not match.", "",
-    ]
-    body = header + ([verdicts(summaries)] if summaries else []) + parts
-    if "main" in sections:
-        body.append(_mpc_table(summaries))
-    page = out / "README.md"
-    write_text(page, "\n".join(body))
-    write_json(out / "timings.json", {"total_seconds": total, "sections": timings, "preset": preset, "seeds": seeds, "n_tasks": n_tasks})
-    return page
-
-
 def _mpc_table(summaries: dict[str, Any]) -> str:
     """MPC against SEDC with timings, from the main comparison."""
     lines = ["## MPC against SEDC, with timings", "", "From the main comparison above. Seconds: train + plan for all tasks.", "",
@@ -204,3 +330,95 @@ def _mpc_table(summaries: dict[str, Any]) -> str:
             ref = f"{p[0]:.3g} / {p[1]:.3g} / ~{p[2]:g}" if p else "—"
             lines.append(f"| {name} | {m} | {fmt(s['target_loss'], s['target_loss_se'])} | {fmt(s['energy'], s['energy_se'])} | {s['train_seconds'] + s['plan_seconds']:.1f} | {ref} |")
     return "\n".join(lines) + "\n"
+
+
+def _budget_text(budget: dict[str, Any] | None) -> str:
+    return ", ".join(f"{k}={v}" for k, v in budget.items()) if budget else "preset"
+
+
+def _load_record(path: Path, settings: dict[str, Any], version: str) -> dict[str, Any] | None:
+    if not path.exists():
+        return None
+    rec = json.loads(path.read_text())
+    return rec if rec.get("settings") == settings and rec.get("code_version") == version else None
+
+
+def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
+           sections: tuple[str, ...] = SECTIONS, progress: Callable[[str], None] | None = print, jobs: int = 1,
+           threads: int = 1, resume: bool = False) -> Path:
+    """Run the units of ``sections`` into ``out`` and write the page; returns its path.
+
+    Without ``resume`` the folder is emptied first (it must be empty or hold an earlier report:
+    ``timings.json`` or ``units/``) and every unit runs. With ``resume`` a unit whose record
+    in ``out/units/`` has the same settings and `code_version` is kept, the others run (see
+    the module docstring). ``jobs`` worker processes of ``threads`` torch threads run each
+    comparison's methods."""
+    out = Path(out)
+    units = select_units(tuple(sections))
+    if out.exists() and any(out.iterdir()) and not resume:
+        if not ((out / "timings.json").exists() or (out / "units").is_dir()):
+            raise ValueError(f"refusing to clear {out}: it is not empty and holds no earlier report (timings.json)")
+        shutil.rmtree(out)
+    (out / "units").mkdir(parents=True, exist_ok=True)
+    n_tasks = n_tasks or experiments.TASKS[preset]
+    ctx = Context(out, preset, list(seeds), n_tasks, jobs, threads, progress)
+    version = code_version()
+    records: dict[str, dict[str, Any]] = {}
+    for unit in units:
+        settings = {"preset": preset, "seeds": list(seeds), "n_tasks": ctx.tasks(unit.name), "budget": ctx.budget(unit.name)}
+        path = out / "units" / f"{unit.name}.json"
+        rec = _load_record(path, settings, version) if resume else None
+        if rec is None:
+            if progress:
+                progress(f"[report] {unit.name}")
+            start = time.perf_counter()
+            data = unit.run(ctx)
+            rec = {"unit": unit.name, "settings": settings, "code_version": version, "seconds": time.perf_counter() - start,
+                   "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "data": data}
+            write_json(path, rec)
+            rec = json.loads(path.read_text())  # the page renders what was stored, resumed or not
+        elif progress:
+            progress(f"[report] {unit.name}: kept ({rec['seconds'] / 60:.1f} min, finished {rec['finished']})")
+        records[unit.name] = rec
+    return write_page(out, units, records, preset, seeds, n_tasks, version)
+
+
+def write_page(out: Path, units: list[Unit], records: dict[str, dict[str, Any]], preset: str, seeds: list[int],
+               n_tasks: int, version: str) -> Path:
+    """Assemble ``out/README.md`` and ``out/timings.json`` from the units' records."""
+    total = sum(r["seconds"] for r in records.values())
+    by_section: dict[str, float] = {}
+    for u in units:
+        by_section[u.section] = by_section.get(u.section, 0.0) + records[u.name]["seconds"]
+    seed_arg = ",".join(map(str, seeds))
+    finished = sorted(r["finished"] for r in records.values())
+    header = [
+        "# Reproduction report", "",
+        f"Regenerated by `python -m comparisons report --preset {preset} --seeds {seed_arg} --tasks {n_tasks}` "
+        f"(code version {version}; units finished {finished[0]} to {finished[-1]}). The units took {total / 60:.1f} min "
+        f"on this machine in all ({', '.join(f'{k} {v / 60:.1f} min' for k, v in by_section.items())}).",
+        "Every number below comes from those runs; the paper's numbers are quoted beside ours. The systems follow this "
+        "toolkit's cards, which fix details the paper leaves open, so absolute numbers need not match.", "",
+        "Each unit's tasks, its diffusion methods' training budget (SEDCConfig fields replacing the preset's; "
+        "'preset' = none), minutes and finishing time:", "",
+        "| unit | tasks | budget | minutes | finished |", "|---|---|---|---|---|",
+        *(f"| {u.name} | {records[u.name]['settings']['n_tasks']} | {_budget_text(records[u.name]['settings'].get('budget'))} | "
+          f"{records[u.name]['seconds'] / 60:.1f} | {records[u.name]['finished']} |" for u in units),
+        "",
+    ]
+    summaries = {records[u.name]["data"]["system"]: records[u.name]["data"]["summary"] for u in units if u.section == "main"}
+    body = header + ([verdicts(summaries)] if summaries else [])
+    done: set[str] = set()
+    for u in units:
+        if u.section in SECTION_TITLES and u.section not in done:
+            body.append(SECTION_TITLES[u.section] + "\n")
+            done.add(u.section)
+        body.append(u.render(records[u.name]["data"]))
+    if summaries:
+        body.append(_mpc_table(summaries))
+    page = out / "README.md"
+    write_text(page, "\n".join(body))
+    write_json(out / "timings.json", {"total_seconds": total, "sections": by_section,
+                                      "units": {u.name: records[u.name]["seconds"] for u in units},
+                                      "preset": preset, "seeds": list(seeds), "n_tasks": n_tasks, "code_version": version})
+    return page

@@ -22,8 +22,12 @@
 # large as the useful one. With decoupled state diffusion (DSD), SEDC generates states only
 # and an inverse model `f_φ(y_t, y_{t+1})` regresses the controls: since the transition fixes
 # only `u1 + u2`, least squares learns the conditional mean `E[u | u1 + u2 = s] = (s/2, s/2)`:
-# the least-norm split, without being told. Joint diffusion of `[y, u]` (`dsd=False`) instead
-# samples the whole control distribution, null-space part included.
+# the least-norm split, without being told, on true transitions. On generated states the
+# network part of the inverse model still leaks some null-space control, so SEDC also drops
+# the control directions the plant cannot see (`least_norm`, on by default: the input
+# Jacobian's null space, here `n`); the run shows DSD with and without it. Joint diffusion of
+# `[y, u]` (`dsd=False`) instead samples the whole control distribution, null-space part
+# included.
 #
 # Run: `python examples/06_rank_deficient.py [--smoke] [--out FOLDER]`
 
@@ -119,14 +123,20 @@ print(f"{len(data)} training trajectories, u ~ N(0, I): null-space share of the 
       f"{(jn_data / (jr_data + jn_data)).mean():.3f}, corr(u1, u2) = {np.corrcoef(data.u[..., 0].ravel(), data.u[..., 1].ravel())[0, 1]:+.3f}")
 floor = np.sqrt(np.mean(((data.u[..., 0] - data.u[..., 1]) / 2) ** 2))
 runs = {"min-energy": {"u": u_star, "ev": ev_star}}
-for label, dsd in (("SEDC, DSD (inverse model)", True), ("SEDC, joint [y, u] (dsd=False)", False)):
+VARIANTS = (("SEDC, DSD (inverse model)", dict(dsd=True)),
+            ("SEDC, DSD, least_norm=False", dict(dsd=True, least_norm=False)),
+            ("SEDC, joint [y, u] (dsd=False)", dict(dsd=False)))
+for label, switches in VARIANTS:
+    dsd = switches["dsd"]
     t0 = time.perf_counter()
-    model = sedc.SEDC(system, preset=preset, seed=0, dsd=dsd, quiet=True, **small).fit(data)
+    model = sedc.SEDC(system, preset=preset, seed=0, quiet=True, **switches, **small).fit(data)
     fit_s = time.perf_counter() - t0
     plan = model.plan(y0, yf)
     ev = dynamics.evaluate(system, y0, yf, plan.u)
     runs[label] = {"u": plan.u, "ev": ev, "fit_seconds": fit_s}
     extra = ""
+    if dsd and switches.get("least_norm", True):
+        print(f"{label}: control null space the plant cannot see, from the input Jacobian: {model.control_null_space()[:, 0].round(4)}")
     if dsd:
         h = model.history["train"]
         extra = (f"; inverse model RMSE on true transitions {h['inverse_control_rmse']:.3f}, "
@@ -168,7 +178,7 @@ ax.legend(fontsize=8)
 ax = axes[1, 0]
 ax.scatter(data.u[:50, :, 0].ravel(), data.u[:50, :, 1].ravel(), s=4, color="lightgray", label="training data")
 ax.scatter(u_star[..., 0].ravel(), u_star[..., 1].ravel(), s=30, color="C0", label="min-energy")
-for label, color in (("SEDC, joint [y, u] (dsd=False)", "C2"), ("SEDC, DSD (inverse model)", "C1")):
+for label, color in (("SEDC, joint [y, u] (dsd=False)", "C2"), ("SEDC, DSD, least_norm=False", "C3"), ("SEDC, DSD (inverse model)", "C1")):
     ax.scatter(runs[label]["u"][..., 0].ravel(), runs[label]["u"][..., 1].ravel(), s=8, alpha=0.7, color=color, label=label)
 lim = 1.1 * max(np.abs(u_star).max(), *(np.abs(r["u"]).max() for r in runs.values()))
 ax.plot([-lim, lim], [-lim, lim], color="k", lw=0.8, ls="--", label="u1 = u2 (range of Bᵀ)")
@@ -185,7 +195,7 @@ jr_m = np.array([runs[lb]["jr"].mean() for lb in labels])
 jn_m = np.array([runs[lb]["jn"].mean() for lb in labels])
 ax.bar(x, jr_m, 0.6, label="range part (u·r)², acts on the state")
 ax.bar(x, jn_m, 0.6, bottom=jr_m, label="null-space part (u·n)², wasted")
-ax.set_xticks(x, ["min-energy", "SEDC\nDSD", "SEDC\njoint"])
+ax.set_xticks(x, ["min-energy", "SEDC\nDSD", "SEDC DSD\nno least norm", "SEDC\njoint"])
 ax.set_xlabel("method")
 ax.set_ylabel("mean energy J [(control units)²·s]")
 ax.set_title("Where the energy goes")

@@ -37,7 +37,7 @@ from typing import Any
 
 import dynamics
 
-from .config import PRESETS, SEDCConfig, field_names, make_config
+from .config import PRESETS, SEDCConfig, _check_fields, field_names, make_config
 from .denoiser import DMDDenoiser, SingleDenoiser, dmd_width
 from .diffphycon import DiffPhyCon, DiffPhyConConfig, prior_weight_schedule
 from .diffusion import Schedule, p_sample_loop
@@ -68,14 +68,25 @@ def names() -> list[str]:
     return [*METHODS, *PEERS]
 
 
-def from_name(name: str, system: dynamics.ControlSystem, preset: str = "cpu", seed: int = 0, **overrides: Any) -> SEDC:
+def from_name(name: str, system: dynamics.ControlSystem, preset: str = "cpu", seed: int = 0,
+              budget: dict[str, Any] | None = None, **overrides: Any) -> SEDC:
     """Build the method ``name``: an `SEDC` with the `METHODS` overrides (then ``overrides``),
-    or the `PEERS` class with ``overrides``."""
+    or the `PEERS` class with ``overrides``.
+
+    ``budget`` holds `SEDCConfig` fields that replace the preset's for every method, except
+    where the method fixes the field itself (``gsf_rounds`` of ``sedc-no-gsf`` stays 0; a
+    peer's ``FIXED`` fields stay): the config is preset ← budget ← the method's own ←
+    ``overrides``. A report uses it to shorten training on its costliest tables."""
+    budget = dict(budget or {})
+    _check_fields(budget)
     if name in PEERS:
-        return PEERS[name](system, preset=preset, seed=seed, **overrides)
+        cls = PEERS[name]
+        fixed = getattr(cls, "FIXED", {})
+        return cls(system, preset=preset, seed=seed, **{**{k: v for k, v in budget.items() if k not in fixed}, **overrides})
     if name not in METHODS:
         raise ValueError(f"unknown SEDC method {name!r}; expected one of {', '.join(names())}")
-    return SEDC(system, preset=preset, seed=seed, **{**METHODS[name], **overrides})
+    own = METHODS[name]
+    return SEDC(system, preset=preset, seed=seed, **{**{k: v for k, v in budget.items() if k not in own}, **own, **overrides})
 
 
 __all__ = [

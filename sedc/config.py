@@ -86,6 +86,8 @@ class SEDCConfig:
     """Gradient steps of eq. 5 at the last diffusion step k = 0, where no later denoising pulls the plan back; 0 means guidance_steps. Used when the system is fully actuated or the plan is projected onto its transition constraints (`SEDC.final_guidance_steps` says why)."""
     consistency: bool = True
     """Project every clean estimate of a state plan onto the transition constraints learned from the data for the directions the controls cannot move (`sedc.consistency`); applies with DSD on a system that is not fully actuated, and lets the final guidance steps run there too."""
+    least_norm: bool = True
+    """With DSD on, drop the part of each recovered control that the plant cannot see: where the one-step input Jacobian ∂y_{t+1}/∂u_t has the same null space at every probe point (`SEDC.control_null_space`, e.g. rank_deficient's n = (1, −1)/√2), the inverse model's output u is replaced by (I − N Nᵀ) u. The states then follow unchanged and the energy cannot rise; it is the least-norm control for the transition. Joint diffusion (`dsd=False`) is left as it is, as in the paper's ablation, and so is `sedc.RDM`, which learns offline without the simulator probe."""
     gsf_rounds: int = 3
     """Rounds R of guided self-finetuning (0 disables GSF)."""
     gsf_samples: int = 500
@@ -101,7 +103,7 @@ class SEDCConfig:
     gsf_learning_rate: float = 3e-4
     """Adam learning rate of GSF fine-tuning."""
     gsf_new_fraction: float = 0.5
-    """Share of each fine-tuning batch drawn from the self-generated trajectories (the rest from the whole pool)."""
+    """Share f of each fine-tuning batch drawn from the self-generated trajectories in GSF round 1 (the rest from the whole pool); round r draws f_r = 1 − (1 − f)^r (0.5, 0.75, 0.875, … for f = 0.5), so every round moves the fine-tuning target further towards the guided plans instead of re-fitting the same mixture (`SEDC.gsf_share`)."""
     gsf_validation: str = "latest"
     """Early-stopping set of GSF fine-tuning: 'mixed' or 'latest' (see `GSF_VALIDATIONS`)."""
     gsf_filter: str = "none"
@@ -136,7 +138,7 @@ class SEDCConfig:
         for name in ("guidance_scale", "gsf_guidance_scale"):
             if not float(getattr(self, name)) >= 0:
                 raise ValueError(f"{name} must be >= 0; got {getattr(self, name)!r}")
-        for name in ("dsd", "dmd", "linear_only", "consistency", "quiet"):
+        for name in ("dsd", "dmd", "linear_only", "consistency", "least_norm", "quiet"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be True or False; got {getattr(self, name)!r}")
         if not 0.0 < self.validation_fraction < 1.0:

@@ -136,6 +136,9 @@ class DiffPhyCon(SEDC):
         gsf_rounds=0, execution="open-loop"``), ``prior_beta`` and ``prior_schedule``.
     """
 
+    #: `SEDCConfig` fields this peer fixes (an override that contradicts one raises ValueError).
+    FIXED = _FIXED
+
     def __init__(self, system: dynamics.ControlSystem, preset: str = "cpu", seed: int = 0, **overrides: Any) -> None:
         base, mine = _split_overrides(overrides, DIFFPHYCON_FIELDS, _FIXED, "DiffPhyCon")
         super().__init__(system, preset=preset, seed=seed, **base)

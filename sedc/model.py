@@ -22,11 +22,12 @@ GSF: for each of R rounds, draw start/target pairs (y_0, y_T) of pool trajectori
 guidance, recover controls, simulate them in the true system, add the simulated (y, u) to the
 pool (all of them, or those the filter accepts) and fine-tune until the validation loss stops
 improving; energy and target loss of each round go to ``history``. Fine-tuning batches mix the
-whole pool with the self-generated trajectories (share ``gsf_new_fraction``), and the
-validation set is mixed in the same proportion: the held-out self-generated trajectories of
-every round so far plus the matching number of held-out data trajectories. Validating on the
-data's trajectories alone would reject every step towards the guided (lower-energy)
-distribution, which is the point of GSF.
+whole pool with the self-generated trajectories, whose share grows with the rounds
+(`SEDC.gsf_share`: 1 − (1 − ``gsf_new_fraction``)^r). Early stopping watches the current
+round's held-out generated trajectories (``gsf_validation="latest"``), or with ``"mixed"`` the
+held-out generated trajectories of every round so far plus held-out data in the batches'
+proportion. Validating on the data's trajectories alone would reject every step towards the
+guided (lower-energy) distribution, which is the point of GSF.
 """
 
 from __future__ import annotations
@@ -186,8 +187,15 @@ class SEDC:
         return (f - self._s("f_mean")) / self._s("f_std")
 
     def _inverse(self, y_t: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
-        """``u_t = f_φ(y_t, y_{t+1})`` in physical units: ``(…, N), (…, N) -> (…, M)``."""
-        return self.inverse(self._features(y_t, y_next)) * self._s("u_std") + self._s("u_mean")
+        """``u_t = f_φ(y_t, y_{t+1})`` in physical units: ``(…, N), (…, N) -> (…, M)``; with
+        ``least_norm`` and a `control_null_space` N, ``u ← (I − N Nᵀ) u``."""
+        u = self.inverse(self._features(y_t, y_next)) * self._s("u_std") + self._s("u_mean")
+        if self.config.least_norm:
+            null = self.control_null_space()
+            if null is not None:
+                n = torch.as_tensor(null, dtype=u.dtype, device=u.device)
+                u = u - (u @ n) @ n.T
+        return u
 
     def _controls(self, x0: torch.Tensor) -> torch.Tensor:
         """Controls ``(B, T, M)`` (physical units) implied by a trajectory ``x (B, T+1, D)``."""
@@ -437,6 +445,19 @@ class SEDC:
             "inverse_open_loop_target_loss": float(np.mean(target_loss(y_sim[:, -1], data.y[:, -1]))),
         }
 
+    def gsf_share(self, round_index: int) -> float:
+        """Share of self-generated trajectories in GSF round ``round_index``'s (1, 2, …)
+        fine-tuning batches: ``f_r = 1 − (1 − f)^r`` with ``f = gsf_new_fraction``.
+
+        With a fixed share the batches' mixture hardly moves once the first guided rounds are
+        in the pool (later rounds add trajectories like those already there), and fine-tuning
+        re-fits the same mixture: on the oscillator, preset cpu, the unguided J/J* went 9.61 →
+        4.88 → 2.67 → 2.70 over rounds 0..3 with f = 0.5 fixed. The growing share keeps the
+        random-control data in every batch (their (y0, yf) coverage) at a falling weight."""
+        if round_index < 1:
+            raise ValueError(f"round_index counts GSF rounds from 1; got {round_index!r}")
+        return 1.0 - (1.0 - self.config.gsf_new_fraction) ** round_index
+
     def _gsf(self, train: Trajectories, val: Trajectories, gen: torch.Generator,
              on_round: Callable[[int, "SEDC"], None] | None = None) -> None:
         """Guided self-finetuning rounds (see the module docstring)."""
@@ -468,11 +489,11 @@ class SEDC:
                 if cfg.gsf_validation == "latest":
                     val_pool = fresh_val
                 else:  # every round's held-out generated trajectories plus data, in the batches' proportion
-                    f = cfg.gsf_new_fraction
+                    f = self.gsf_share(r + 1)
                     n_old = len(val) if f == 0 else min(len(val), int(round(len(new_val) * (1 - f) / f)))
                     val_pool = new_val.concat(val[np.arange(n_old)]) if n_old else new_val
                 B = min(cfg.batch_size, len(pool))
-                n_new = int(round(cfg.gsf_new_fraction * B))
+                n_new = int(round(self.gsf_share(r + 1) * B))
                 pool_now, new_now = pool, new
 
                 def pick(g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
@@ -540,9 +561,9 @@ class SEDC:
         sv = self._input_singular_values()
         return float((sv[:, -1] / sv[:, 0]).min()) if self.M >= self.N else 0.0
 
-    def _input_singular_values(self) -> np.ndarray:
-        """Singular values ``(4, min(M, N))`` of ``∂y_{t+1}/∂u_t`` at the four points of
-        `input_rank`, computed once per model."""
+    def _input_svd(self) -> tuple[np.ndarray, np.ndarray]:
+        """Singular values ``(4, min(M, N))`` and right singular vectors ``(4, M, M)`` (rows of
+        Vᵀ) of ``∂y_{t+1}/∂u_t`` at the four points of `input_rank`, computed once per model."""
         if getattr(self, "_input_sv", None) is None:
             N, M = self.N, self.M
             d = self.system.dataset(4, seed=0)
@@ -553,8 +574,48 @@ class SEDC:
                 U[:, j, 0, j] += eps
                 U[:, j, 1, j] -= eps
             out = self.system.step(Y, U.reshape(-1, M)).reshape(4, M, 2, N)
-            self._input_sv = np.linalg.svd((out[:, :, 0] - out[:, :, 1]) / (2 * eps), compute_uv=False)
-        return self._input_sv
+            jac = np.swapaxes((out[:, :, 0] - out[:, :, 1]) / (2 * eps), 1, 2)  # (4, N, M)
+            _, self._input_sv, self._input_vt = np.linalg.svd(jac)
+        return self._input_sv, self._input_vt
+
+    def _input_singular_values(self) -> np.ndarray:
+        """Singular values ``(4, min(M, N))`` of ``∂y_{t+1}/∂u_t`` at the four points of `input_rank`."""
+        return self._input_svd()[0]
+
+    def control_null_space(self) -> np.ndarray | None:
+        """Orthonormal basis ``N (M, M − r)`` of the control directions the plant cannot see, or
+        None where there are none that hold everywhere.
+
+        With r = `input_rank`, the last M − r right singular vectors of the input Jacobian
+        ``∂y_{t+1}/∂u_t`` at the four probe points of `input_rank` span its null space there.
+        The basis is returned only when that null space is the same at all four points
+        (projectors within 1e-6) and a finite move along it, u → u + N c with ‖c‖ = 1 control
+        unit, leaves the step ``system.step(y, u)`` unchanged to 1e-9 relative: then no
+        transition depends on ``Nᵀ u``. rank_deficient: N = (1, −1)/√2 (only u1 + u2 acts);
+        nonaffine_mimo's null direction depends on u (u1² − u2²), so None; fully actuated or
+        single-input systems: None."""
+        if getattr(self, "_null_space", False) is not False:
+            return self._null_space
+        self._null_space = None
+        sv, vt = self._input_svd()
+        M, r = self.M, self.input_rank
+        if r >= M:
+            return None
+        bases = np.swapaxes(vt[:, r:, :], 1, 2)  # (4, M, M - r)
+        proj = bases @ np.swapaxes(bases, 1, 2)
+        if np.abs(proj - proj[:1]).max() > 1e-6:
+            return None
+        basis = bases[0]
+        d = self.system.dataset(4, seed=0)
+        y, u = d.y[:, 0], d.u[:, 0]
+        c = np.random.default_rng(0).standard_normal((4, M - r))
+        c /= np.linalg.norm(c, axis=1, keepdims=True)
+        base = self.system.step(y, u)
+        moved = self.system.step(y, u + c @ basis.T)
+        if np.abs(moved - base).max() > 1e-9 * max(1.0, np.abs(base).max()):
+            return None
+        self._null_space = basis
+        return basis
 
     @property
     def fully_actuated(self) -> bool:

@@ -179,10 +179,19 @@ class RDM(SEDC):
         gsf_rounds=0, execution="closed-loop"``) and `RDMConfig` fields.
     """
 
+    #: `SEDCConfig` fields this peer fixes (an override that contradicts one raises ValueError).
+    FIXED = _FIXED
+
     def _projection(self) -> None:
         """No constraint projection: RDM replans with a measured prefix written in, which the
         endpoint-only projection of `sedc.consistency` does not hold fixed (so, on a system
         that is not fully actuated, no final guidance steps either)."""
+        return None
+
+    def control_null_space(self) -> None:
+        """None: RDM learns offline from the data alone, and `SEDC.control_null_space` would
+        probe the simulator's input Jacobian (during fit, for the calibration plans), so RDM
+        applies its inverse model's controls as they are (``least_norm`` has no effect)."""
         return None
 
     def __init__(self, system: dynamics.ControlSystem, preset: str = "cpu", seed: int = 0, **overrides: Any) -> None:

@@ -61,6 +61,29 @@ def test_compare_all_methods_rank_deficient(tmp_path) -> None:
     assert "| min-energy |" in (out / "results.md").read_text()
 
 
+def test_budget_shortens_diffusion_training_only(tmp_path) -> None:
+    """``--budget`` replaces preset fields of the diffusion methods (not those a method fixes),
+    is recorded in results.json, and an unknown field is a clear error."""
+    import sedc
+
+    system = dynamics.make("rank_deficient")
+    m = sedc.from_name("sedc-no-gsf", system, preset="smoke", budget={"gsf_rounds": 2, "train_steps": 7})
+    assert m.config.gsf_rounds == 0 and m.config.train_steps == 7
+    assert sedc.from_name("sedc", system, preset="smoke", budget={"gsf_rounds": 2}).config.gsf_rounds == 2
+    rdm = sedc.from_name("rdm", system, preset="smoke", budget={"gsf_rounds": 2, "train_steps": 7})
+    assert rdm.config.gsf_rounds == 0 and rdm.config.train_steps == 7
+    with pytest.raises(ValueError, match="unknown SEDCConfig field"):
+        sedc.from_name("sedc", system, preset="smoke", budget={"train_stepz": 7})
+    out = tmp_path / "b"
+    _run(["compare", "--system", "rank_deficient", "--methods", "sedc,pid", "--preset", "smoke", "--tasks", "2",
+          "--budget", "train_steps=7", "--budget", "consistency=false", "--out", str(out)])
+    summary = json.loads((out / "results.json").read_text())
+    assert summary["budget"] == {"train_steps": 7, "consistency": False}
+    assert all(e["status"] == "ok" for e in summary["methods"].values())
+    assert cli.main(["compare", "--system", "rank_deficient", "--methods", "sedc", "--preset", "smoke",
+                     "--budget", "train_stepz=7", "--out", str(out), "--quiet"]) == 2
+
+
 def test_sweep_and_ablate(tmp_path) -> None:
     _run(["sweep", "--system", "oscillator", "--preset", "smoke", "--tasks", "2", "--fractions", "0.2,1.0", "--out", str(tmp_path / "s")])
     table = json.loads((tmp_path / "s" / "results.json").read_text())
@@ -119,15 +142,38 @@ def test_report_sections_on_smoke(tmp_path) -> None:
     page = (out / "README.md").read_text()
     assert "DSD against joint diffusion" in page and "over 70 %" in page
     assert "linear-check on oscillator" in page
-    assert json.loads((out / "timings.json").read_text())["preset"] == "smoke"
+    timings = json.loads((out / "timings.json").read_text())
+    assert timings["preset"] == "smoke" and set(timings["units"]) == {"rank-deficient", "linear-check"}
+    assert abs(timings["total_seconds"] - sum(timings["units"].values())) < 1e-9
+    # --resume keeps finished units of the same settings and code, reruns the others
+    record = json.loads((out / "units" / "rank-deficient.json").read_text())
+    _run(["report", "--preset", "smoke", "--tasks", "2", "--sections", "rank-deficient,linear-check", "--out", str(out), "--resume"])
+    assert json.loads((out / "units" / "rank-deficient.json").read_text()) == record
+    assert (out / "README.md").read_text() == page
+    _run(["report", "--preset", "smoke", "--tasks", "3", "--sections", "rank-deficient", "--out", str(out), "--resume"])
+    rerun = json.loads((out / "units" / "rank-deficient.json").read_text())
+    assert rerun["settings"]["n_tasks"] == 3 and rerun["data"]["summary"]["n_tasks"] == 3
     # regenerates from scratch; refuses to clear a folder that holds no earlier report
     _run(["report", "--preset", "smoke", "--tasks", "2", "--sections", "rank-deficient", "--out", str(out)])
-    assert not (out / "linear-check").exists()
+    assert not (out / "linear-check").exists() and not (out / "units" / "linear-check.json").exists()
     other = tmp_path / "other"
     other.mkdir()
     (other / "keep.txt").write_text("x")
     assert cli.main(["report", "--preset", "smoke", "--sections", "rank-deficient", "--out", str(other), "--quiet"]) == 2
     assert (other / "keep.txt").exists()
+    assert cli.main(["report", "--preset", "smoke", "--sections", "main-nowhere", "--out", str(tmp_path / "x"), "--quiet"]) == 2
+
+
+def test_report_units_and_code_version() -> None:
+    from comparisons import report as rep
+
+    assert [u.name for u in rep.select_units(("main",))] == [f"main-{n}" for n in rep.MAIN_SYSTEMS]
+    assert [u.name for u in rep.select_units(("noise", "main-kuramoto"))] == ["main-kuramoto", "noise-kuramoto", "noise-burgers"]
+    assert {u.section for u in rep.UNITS} == set(rep.SECTIONS)
+    v = rep.code_version()
+    assert len(v) == 12 and v == rep.code_version()
+    with pytest.raises(ValueError, match="unknown report section"):
+        rep.select_units(("mian",))
 
 
 @pytest.mark.slow

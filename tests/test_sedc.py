@@ -469,6 +469,35 @@ def test_final_guidance_steps_where_the_plan_stays_feasible() -> None:
     np.testing.assert_array_equal(plan.y_pred[:, -1], yf)
 
 
+def test_least_norm_drops_the_control_direction_the_plant_cannot_see(model, lin, data, tasks) -> None:
+    """rank_deficient: only u1 + u2 acts, so the null space is (1, −1)/√2 and the plans split
+    u1 = u2; the same model without ``least_norm`` recovers the same states' u1 + u2 but not
+    the split. Systems whose null direction moves with u (nonaffine_mimo) or that have none
+    get no projection."""
+    null = model.control_null_space()
+    np.testing.assert_allclose(np.abs(null[:, 0]), [2 ** -0.5, 2 ** -0.5], atol=1e-6)
+    assert null[0, 0] * null[1, 0] < 0
+    y0, yf = tasks
+    plan = model.plan(y0, yf)
+    np.testing.assert_allclose(plan.u[..., 0], plan.u[..., 1], atol=1e-5)
+    raw = sedc.SEDC(lin, preset="smoke", seed=0, least_norm=False).fit(data)
+    raw_plan = raw.plan(y0, yf)
+    assert np.abs(raw_plan.u[..., 0] - raw_plan.u[..., 1]).mean() > 1e-3
+    # the projection changes no transition of the plant and cannot raise the energy
+    sim, sim_raw = lin.simulate(y0, 0.5 * (raw_plan.u + raw_plan.u[..., ::-1])), lin.simulate(y0, raw_plan.u)
+    np.testing.assert_allclose(sim, sim_raw, atol=1e-9)
+    for name in ("nonaffine_mimo", "pendulum", "kuramoto"):
+        assert sedc.SEDC(dynamics.make(name), preset="smoke").control_null_space() is None
+
+
+def test_gsf_share_grows_over_rounds() -> None:
+    m = sedc.SEDC(dynamics.make("oscillator"), preset="smoke", gsf_new_fraction=0.5)
+    assert [m.gsf_share(r) for r in (1, 2, 3)] == [0.5, 0.75, 0.875]
+    assert sedc.SEDC(dynamics.make("oscillator"), preset="smoke", gsf_new_fraction=0.0).gsf_share(3) == 0.0
+    with pytest.raises(ValueError, match="counts GSF rounds from 1"):
+        m.gsf_share(0)
+
+
 def test_transition_constraints_are_exact_on_a_linear_system() -> None:
     """rank_deficient (only u1 + u2 acts): the one learned constraint holds on true
     trajectories to rounding; projection satisfies it, keeps the endpoints, is idempotent
