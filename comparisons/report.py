@@ -110,10 +110,13 @@ class Context:
         """The diffusion methods' training budget of ``unit`` (`BUDGETS`), or None for the preset's own."""
         return BUDGETS.get(self.preset, {}).get(unit) or None
 
+    def budget_flags(self, unit: str) -> str:
+        """`` --budget FIELD=VALUE`` for each field of ``unit``'s budget ('' for none)."""
+        return "".join(f" --budget {k}={v}" for k, v in (self.budget(unit) or {}).items())
+
     def common(self, unit: str) -> str:
         """The command-line options that reproduce ``unit``'s settings."""
-        flags = "".join(f" --budget {k}={v}" for k, v in (self.budget(unit) or {}).items())
-        return f"--preset {self.preset} --seeds {','.join(map(str, self.seeds))} --tasks {self.tasks(unit)}{flags}"
+        return f"--preset {self.preset} --seeds {','.join(map(str, self.seeds))} --tasks {self.tasks(unit)}{self.budget_flags(unit)}"
 
     def kw(self, unit: str) -> dict[str, Any]:
         return dict(preset=self.preset, seeds=self.seeds, n_tasks=self.tasks(unit), progress=self.progress,
@@ -252,7 +255,7 @@ def _linear_run(ctx: Context) -> dict[str, Any]:
     return experiments.linear_check(
         dynamics.make("oscillator"), ctx.out / "linear-check",
         f"python -m comparisons linear-check --system oscillator --preset {ctx.preset} --seed {ctx.seeds[0]} --tasks {n}"
-        + "".join(f" --budget {k}={v}" for k, v in (ctx.budget("linear-check") or {}).items()),
+        + ctx.budget_flags("linear-check"),
         preset=ctx.preset, seed=ctx.seeds[0], n_tasks=n, progress=ctx.progress, jobs=ctx.jobs, threads=ctx.threads,
         budget=ctx.budget("linear-check"))
 
