@@ -53,8 +53,8 @@ MAIN_METHODS = ("pid", "bppo", "bc", "decision-diffuser", "rdm", "diffphycon", "
 TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 10}}
 #: Shorter training for the diffusion methods of the tables that train many models
 #: (`sedc.from_name`'s ``budget``: it replaces the preset's fields except where a method fixes
-#: them). At preset cpu one SEDC model with GSF takes 11 min (kuramoto), 42 min (pendulum) and
-#: 74 min (burgers) on one core of this two-core machine (`python bench/sedc.py`), and the
+#: them). At preset cpu one SEDC model with GSF takes 11 min (kuramoto), 49 min (pendulum) and
+#: 61 min (burgers) on one core of this two-core machine (`python bench/sedc.py`), and the
 #: ablation alone trains 8 per system: these tables train for 1000 steps with one GSF round
 #: of 100 plans instead of 2500 steps and three rounds of 300. On burgers the main table's
 #: GSF rounds plan 100 trajectories instead of 300 (most of its training time is that sampling).
