@@ -36,7 +36,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+import numpy as np
+
 import dynamics
+from dynamics.metrics import evaluate
 
 from . import experiments, paper
 from . import methods as registry
@@ -49,21 +52,25 @@ NOISE_SYSTEMS = ("kuramoto", "burgers")
 #: Methods of the main comparison: the paper's main table, then the true-model NMPC and oracle
 #: (the MPC table and the summary's energy ratio). Those that do not apply to a system are left out.
 MAIN_METHODS = ("pid", "bppo", "bc", "decision-diffuser", "rdm", "diffphycon", "adaptdiffuser", "sedc", "nmpc", "oracle")
-#: Tasks per unit where a preset's default (`experiments.TASKS`) would not fit the report's budget.
-TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 10}}
-#: Shorter training for the diffusion methods of the tables that train many models
-#: (`sedc.from_name`'s ``budget``: it replaces the preset's fields except where a method fixes
-#: them). At preset cpu one SEDC model with GSF takes 11 min (kuramoto), 49 min (pendulum) and
-#: 61 min (burgers) on one core of this two-core machine (`python bench/sedc.py`), and the
-#: ablation alone trains 8 per system: these tables train for 1000 steps with one GSF round
-#: of 100 plans instead of 2500 steps and three rounds of 300. On burgers the main table's
-#: GSF rounds plan 100 trajectories instead of 300 (most of its training time is that sampling).
+#: Tasks per unit where a preset's default (`experiments.TASKS`) would not fit the report's budget
+#: (the burgers oracle takes ~2.5 min per task on one core).
+TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 6}}
+#: Shorter training for the diffusion methods (`sedc.from_name`'s ``budget``: it replaces the
+#: preset's fields except where a method fixes them), so that the report fits a two-core machine.
+#: At preset cpu one SEDC model with GSF takes 11 min (kuramoto), 49 min (pendulum) and 61 min
+#: (burgers) on one core (`python bench/sedc.py`); the main table trains seven learned methods
+#: and the ablation eight models per system. Only the kuramoto main table keeps the full preset.
+#: ``REDUCED`` (kuramoto, swing39 and the oscillators): 1000 diffusion and 1200 inverse steps,
+#: one GSF round of 100 plans and at most 200 fine-tuning steps, instead of 2500, 3000, three
+#: rounds of 300 and 400. ``LEAN`` (pendulum and burgers, whose horizon of 128 steps and
+#: 128-cell state make each step 4-6× dearer): 600 / 800 steps, one GSF round of 50 plans
+#: and 100 fine-tuning steps.
 REDUCED: dict[str, Any] = {"train_steps": 1000, "inverse_steps": 1200, "gsf_rounds": 1, "gsf_samples": 100, "gsf_max_steps": 200}
+LEAN: dict[str, Any] = {"train_steps": 600, "inverse_steps": 800, "gsf_rounds": 1, "gsf_samples": 50, "gsf_max_steps": 100}
 BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
     "cpu": {
-        "main-burgers": {"gsf_samples": 100},
-        **{u: REDUCED for u in ("sweep", "dmd-gamma", "dmd-order", *(f"ablate-{n}" for n in ABLATE_SYSTEMS),
-                               *(f"noise-{n}" for n in NOISE_SYSTEMS))},
+        **{u: REDUCED for u in ("main-swing39", "sweep", "dmd-gamma", "dmd-order", "ablate-kuramoto", "noise-kuramoto")},
+        **{u: LEAN for u in ("main-pendulum", "main-burgers", "ablate-pendulum", "ablate-burgers", "noise-burgers")},
     },
 }
 #: Source folders whose files enter `code_version` (the report's own text and the paper's
@@ -126,18 +133,62 @@ class Context:
 @dataclass(frozen=True)
 class Unit:
     """One resumable piece of the report: ``run(ctx) -> data`` (JSON-able), ``render(data) ->``
-    markdown; ``section`` is the `SECTIONS` name it belongs to."""
+    markdown; ``section`` is the `SECTIONS` name it belongs to. ``findings(data, folder) ->``
+    markdown computes further figures from what the run left in ``folder`` (its saved
+    controls: per-task scores, medians), or from the system itself (a zero-control reference)."""
 
     name: str
     section: str
     run: Callable[[Context], dict[str, Any]]
     render: Callable[[dict[str, Any]], str]
+    findings: Callable[[dict[str, Any], Path], str] | None = None
 
 
 def _ratio(ours: float | None, theirs: float | None) -> str:
     if ours is None or theirs is None or theirs == 0:
         return "—"
     return f"{ours / theirs:.2g}×"
+
+
+def _scores(folder: Path, methods: list[str]) -> dict[str, dict[str, np.ndarray]]:
+    """Per method of ``methods`` that left ``folder/controls/<method>.npz``: its per-task
+    ``target_loss``, ``energy`` (B,) and the tasks ``y0``, ``yf`` (B, N) (first seed)."""
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for m in methods:
+        f = folder / "controls" / f"{m}.npz"
+        if f.exists():
+            with np.load(f) as z:
+                out[m] = {k: z[k] for k in ("target_loss", "energy", "y0", "yf") if k in z.files}
+    return out
+
+
+def _medians(folder: Path, methods: list[str]) -> str:
+    """One line: the median per-task target loss of each method (first seed)."""
+    sc = _scores(folder, methods)
+    if not sc:
+        return ""
+    return ("Median target loss over the tasks (a mean can be carried by a few tasks): "
+            + ", ".join(f"{m} {np.median(v['target_loss']):.3g}" for m, v in sc.items()) + ".\n")
+
+
+def _grid_medians(table: dict[str, Any], folder: Path) -> str:
+    """A table of the median per-task target loss per row and method of a grid experiment."""
+    rows = table["rows"]
+    methods = list(next(iter(rows.values()))["methods"]) if rows else []
+    lines = ["Median target loss over the tasks (first seed; a mean ± SE as large as the mean is carried by a few tasks):", "",
+             "| row | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+    for label in rows:
+        sc = _scores(folder / label, methods)
+        lines.append(f"| {label} | " + " | ".join(f"{np.median(sc[m]['target_loss']):.3g}" if m in sc else "—" for m in methods) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _zero_control(summary: dict[str, Any]) -> float:
+    """Mean target loss of u = 0 on the summary's tasks (`ControlSystem.tasks` of its seed)."""
+    system = dynamics.make(summary["system"], **summary.get("params", {}))
+    y0, yf = system.tasks(summary["n_tasks"], seed=summary["seed"])
+    u = np.zeros((len(y0), system.horizon, system.control_dim))
+    return float(evaluate(system, y0, yf, u)["target_loss"].mean())
 
 
 # ------------------------------------------------------------------------------- units
@@ -171,7 +222,17 @@ def _main_unit(name: str) -> Unit:
             lines.append(head + f"{s['train_seconds']:.1f} | {s['plan_seconds']:.2f} | {s['status']} |")
         return "\n".join(lines) + "\n"
 
-    return Unit(unit, "main", run, render)
+    def findings(data: dict[str, Any], folder: Path) -> str:
+        ms = data["summary"]["methods"]
+        text = _medians(folder, list(ms))
+        sedc, dd = ms.get("sedc"), ms.get("decision-diffuser")
+        if name in paper.CLAIMS and sedc and dd and sedc["status"] == dd["status"] == "ok" and dd["target_loss"]:
+            change = 100 * (1 - sedc["target_loss"] / dd["target_loss"])
+            text += (f"\nMeasured: SEDC's target loss is {abs(change):.1f} % {'lower' if change >= 0 else 'higher'} than "
+                     f"DecisionDiffuser's ({sedc['target_loss']:.3g} against {dd['target_loss']:.3g}). The paper: {paper.CLAIMS[name]}.\n")
+        return text
+
+    return Unit(unit, "main", run, render, findings)
 
 
 def _grid_with_paper(table: dict[str, Any], ref: Callable[[str, str], float | None]) -> str:
@@ -194,7 +255,22 @@ def _ablate_unit(name: str) -> Unit:
         ref = paper.ABLATION[name]
         return f"### {name}\n\n" + _grid_with_paper(table, lambda label, m: ref.get(m, (None, None))[0 if label == "10%" else 1])
 
-    return Unit(unit, "ablate", run, render)
+    def findings(table: dict[str, Any], folder: Path) -> str:
+        ref = paper.ABLATION[name]
+        lines = ["What each component does (target loss without it ÷ with it; > 1: the component helps), beside the paper's ratio, "
+                 "and GSF's change of energy:", "",
+                 "| row | w/o DSD | w/o DMD | w/o GSF | GSF energy change | paper: w/o DSD / DMD / GSF |", "|---|---|---|---|---|---|"]
+        for label, row in table["rows"].items():
+            ms, i = row["methods"], 0 if label == "10%" else 1
+            full = ms.get("sedc", {})
+            ok = lambda m: ms.get(m, {}).get("status") == "ok" and full.get("status") == "ok"  # noqa: E731
+            cell = lambda m: f"{ms[m]['target_loss'] / full['target_loss']:.3g}" if ok(m) and full["target_loss"] else "—"  # noqa: E731
+            gsf = (f"{100 * (full['energy'] / ms['sedc-no-gsf']['energy'] - 1):+.1f} %" if ok("sedc-no-gsf") and ms["sedc-no-gsf"]["energy"] else "—")
+            theirs = " / ".join(f"{ref[m][i] / ref['sedc'][i]:.3g}" for m in ("sedc-no-dsd", "sedc-no-dmd", "sedc-no-gsf"))
+            lines.append(f"| {label} | {cell('sedc-no-dsd')} | {cell('sedc-no-dmd')} | {cell('sedc-no-gsf')} | {gsf} | {theirs} |")
+        return "\n".join(lines) + f"\n\nThe paper on GSF's energy: {paper.CLAIMS['gsf']}.\n\n" + _grid_medians(table, folder)
+
+    return Unit(unit, "ablate", run, render, findings)
 
 
 def _noise_unit(name: str) -> Unit:
@@ -207,7 +283,7 @@ def _noise_unit(name: str) -> Unit:
     def render(table: dict[str, Any]) -> str:
         return f"### {name}\n\n" + _grid_with_paper(table, lambda label, m: paper.NOISE[name][index[label]] if m == "sedc" else None)
 
-    return Unit(unit, "noise", run, render)
+    return Unit(unit, "noise", run, render, lambda table, folder: _grid_medians(table, folder))
 
 
 def _sweep_run(ctx: Context) -> dict[str, Any]:
@@ -226,6 +302,21 @@ def _gamma_render(table: dict[str, Any]) -> str:
 
 def _order_run(ctx: Context) -> dict[str, Any]:
     return experiments.dmd_order(ctx.out / "dmd-order", f"python -m comparisons dmd-order {ctx.common('dmd-order')}", **ctx.kw("dmd-order"))
+
+
+def _order_findings(table: dict[str, Any], folder: Path) -> str:
+    """Medians, and per row SEDC's mean target loss on the tasks whose target has |x1| > 1
+    (where the x1^p term is strongest and the data thinnest) against the others'."""
+    lines = [_grid_medians(table, folder), "SEDC's tasks split by the target's |x1|:", "",
+             "| row | tasks with |x1(T)| > 1 | their mean | the others' mean | the others' median |", "|---|---|---|---|---|"]
+    for label in table["rows"]:
+        sc = _scores(folder / label, ["sedc"]).get("sedc")
+        if sc is None:
+            continue
+        far, tl = np.abs(sc["yf"][:, 0]) > 1, sc["target_loss"]
+        cells = [f"{f(tl[k]):.3g}" if k.any() else "—" for f, k in ((np.mean, far), (np.mean, ~far), (np.median, ~far))]
+        lines.append(f"| {label} | {int(far.sum())} of {len(tl)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def _dsd_unit(section: str, name: str) -> Unit:
@@ -247,7 +338,12 @@ def _dsd_unit(section: str, name: str) -> Unit:
         return (f"## {name}: DSD against joint diffusion\n\nCommand: `{data['command']}`\n\n" + markdown_table(ms)
                 + f"\nThe paper: {paper.CLAIMS[name]}. {cut}\n")
 
-    return Unit(section, section, run, render)
+    def findings(data: dict[str, Any], folder: Path) -> str:
+        ms = data["summary"]["methods"]
+        return (f"Reference: zero control (u = 0) on the same tasks has target loss {_zero_control(data['summary']):.3g}.\n\n"
+                + _medians(folder, list(ms)))
+
+    return Unit(section, section, run, render, findings)
 
 
 def _linear_run(ctx: Context) -> dict[str, Any]:
@@ -267,11 +363,12 @@ def _linear_render(table: dict[str, Any]) -> str:
 
 UNITS: tuple[Unit, ...] = (
     *(_main_unit(n) for n in MAIN_SYSTEMS),
-    Unit("sweep", "sweep", _sweep_run, lambda t: "## Sample efficiency (kuramoto)\n\n" + experiments.grid_markdown(t)),
+    Unit("sweep", "sweep", _sweep_run, lambda t: "## Sample efficiency (kuramoto)\n\n" + experiments.grid_markdown(t), _grid_medians),
     *(_ablate_unit(n) for n in ABLATE_SYSTEMS),
-    Unit("dmd-gamma", "dmd-gamma", _gamma_run, lambda t: "## DMD and coupling γ (kuramoto)\n\n" + _gamma_render(t)),
+    Unit("dmd-gamma", "dmd-gamma", _gamma_run, lambda t: "## DMD and coupling γ (kuramoto)\n\n" + _gamma_render(t), _grid_medians),
     Unit("dmd-order", "dmd-order", _order_run,
-         lambda t: "## DMD and nonlinearity order (oscillators)\n\n" + _grid_with_paper(t, lambda label, m: paper.DMD_ORDER[label].get(m))),
+         lambda t: "## DMD and nonlinearity order (oscillators)\n\n" + _grid_with_paper(t, lambda label, m: paper.DMD_ORDER[label].get(m)),
+         _order_findings),
     _dsd_unit("rank-deficient", "rank_deficient"),
     _dsd_unit("nonaffine", "nonaffine_mimo"),
     *(_noise_unit(n) for n in NOISE_SYSTEMS),
@@ -345,6 +442,58 @@ def _mpc_table(summaries: dict[str, Any]) -> str:
             ref = f"{p[0]:.3g} / {p[1]:.3g} / ~{p[2]:g}" if p else "—"
             lines.append(f"| {name} | {m} | {fmt(s['target_loss'], s['target_loss_se'])} | {fmt(s['energy'], s['energy_se'])} | {s['train_seconds'] + s['plan_seconds']:.1f} | {ref} |")
     return "\n".join(lines) + "\n"
+
+
+#: What the figures of a unit mean and why, written after looking at one run: unit -> (the
+#: code version of that run, markdown). A reading of another code version is printed with a
+#: warning that the numbers above may no longer fit it.
+READINGS: dict[str, tuple[str, str]] = {
+    "dmd-gamma": ("79f3e5581165", (
+        "the means are carried by one or two of the 50 tasks per cell (at γ = 4 one task of SEDC's has target loss "
+        "2.0e-2 and makes the whole mean; at γ = 2 one of O1-only's, 2.0e-2), so the mean columns say little about "
+        "which mode is better. The medians do: O1 + O2 is below O1 only at every γ (2.6e-8 against 6.0e-7, 3.8e-8 "
+        "against 5.3e-8, 4.5e-8 against 5.6e-8), the paper's ordering, with the gap shrinking as γ grows, where the "
+        "paper's widens. Both modes reach medians 100-1000× below the paper's means: these tasks and this budget "
+        "(one GSF round) differ from the paper's. The few failed tasks were not looked into one by one.")),
+    "rank-deficient": ("79f3e5581165", (
+        "DSD reaches the analytic minimum energy to 0.5 % (0.195 against 0.194) at target loss 7e-6; joint "
+        "diffusion misses by 1e-2. The plant sees only u1 + u2: joint diffusion must generate the split too and "
+        "spends its capacity on a direction that changes nothing, while DSD's inverse model plus the least-norm "
+        "step (the null space of ∂y_(t+1)/∂u, found by probing) return the minimum-norm split u1 = u2.")),
+    "nonaffine": ("79f3e5581165", (
+        "neither variant does anything useful: both are within 2 % of zero control's target loss (above), at "
+        "energy 0.002-0.005 against the oracle's 0.173. The control enters as u1² − u2², so u and −u give the "
+        "same transition, and for the data's symmetric U(−1, 1) controls the inverse model's regression target "
+        "E[u | transition] is 0; joint diffusion averages the two branches in the same way. What would work is an inverse that "
+        "picks one preimage (e.g. the least-norm solution of u1² − u2² = s); not built.")),
+    "linear-check": ("79f3e5581165", (
+        "guidance plus the final descent solve the convex minimum-energy problem on every task from round 0 "
+        "(J/J* = 1.0000), so GSF cannot lower the guided energy further; what it improves is the model itself: "
+        "the unguided plans' J/J* falls 9.61 → 4.88 → 1.68 → 1.15 (−49 %, −66 %, −31 % per round) for SEDC "
+        "and 10.69 → 1.19 for DMD's linear mode, which is the paper's claim in the form a linear system allows.")),
+    "dmd-order": ("79f3e5581165", (
+        "linear and quadratic work for all three variants (medians 2e-11 and 2e-7). The cubic row fails for all "
+        "three alike, and not only on the few far targets (above: the tasks with |x1(T)| ≤ 1 still have median "
+        "7e-3). The cause is the inverse model, which the three variants share in kind, not the state plan. "
+        "Measured outside this run by `python bench/inverse_conditioning.py` (the same data, 1000 steps, no GSF; "
+        "`--system oscillator_quadratic` for the contrast): the cubic model's state plans are dynamically "
+        "consistent (least-squares residual per transition 3.0e-9), and their exact controls would reach target "
+        "loss 8.2e-7 at energy 0.222, the oracle's (0.220, `python -m comparisons compare --system oscillator_cubic "
+        "--methods oracle --tasks 50`); but the inverse model errs by RMS 0.116 on the plans' "
+        "transitions against 0.008 on true ones, because it reads the control off x1(t+1), which the control "
+        "moves by only 0.005 per unit (inverse gain 2.1e3 per state unit on x1, where a least-squares inverse "
+        "has 0.52): an inconsistency of 5e-5 in x1 becomes a control error of 0.1. The quadratic model has gain "
+        "50 there and plans ten times more consistent (3.0e-10), so its errors stay at 1e-3. The energy 0.138, "
+        "below the oracle's, is that error: the controls are too small, not cheaper. Training the inverse "
+        "model to be insensitive to such off-manifold changes (e.g. noise on y(t+1)) is the fix; not built.")),
+}
+
+
+def _reading(unit: str, version: str) -> str:
+    """The unit's `READINGS` entry, headed by the code version it was written for."""
+    written, text = READINGS[unit]
+    stale = "" if written == version else f"; these numbers come from {version}, so it may no longer fit them"
+    return f"**Reading** (written for code version {written}{stale}): {text}\n"
 
 
 def _budget_text(budget: dict[str, Any] | None) -> str:
@@ -432,6 +581,10 @@ def write_page(out: Path, units: list[Unit], records: dict[str, dict[str, Any]],
             body.append(SECTION_TITLES[u.section] + "\n")
             done.add(u.section)
         body.append(u.render(records[u.name]["data"]))
+        if u.findings is not None:
+            body.append(u.findings(records[u.name]["data"], out / u.name))
+        if u.name in READINGS:
+            body.append(_reading(u.name, records[u.name]["code_version"]))
     if summaries:
         body.append(_mpc_table(summaries))
     page = out / "README.md"

@@ -142,6 +142,7 @@ def test_report_sections_on_smoke(tmp_path) -> None:
     page = (out / "README.md").read_text()
     assert "DSD against joint diffusion" in page and "over 70 %" in page
     assert "linear-check on oscillator" in page
+    assert "Reference: zero control (u = 0)" in page and "Median target loss over the tasks" in page
     timings = json.loads((out / "timings.json").read_text())
     assert timings["preset"] == "smoke" and set(timings["units"]) == {"rank-deficient", "linear-check"}
     assert abs(timings["total_seconds"] - sum(timings["units"].values())) < 1e-9
@@ -174,6 +175,28 @@ def test_report_units_and_code_version() -> None:
     assert len(v) == 12 and v == rep.code_version()
     with pytest.raises(ValueError, match="unknown report section"):
         rep.select_units(("mian",))
+
+
+def test_report_findings_helpers(tmp_path, monkeypatch) -> None:
+    from comparisons import report as rep
+    from dynamics.metrics import evaluate
+
+    # zero-control reference: the same tasks, u = 0, through the metrics
+    system = dynamics.make("oscillator")
+    y0, yf = system.tasks(3, seed=5)
+    ref = evaluate(system, y0, yf, np.zeros((3, system.horizon, 1)))["target_loss"].mean()
+    assert rep._zero_control({"system": "oscillator", "params": system.params, "n_tasks": 3, "seed": 5}) == pytest.approx(ref)
+    # medians come from the saved per-task scores
+    (tmp_path / "a" / "controls").mkdir(parents=True)
+    np.savez(tmp_path / "a" / "controls" / "sedc.npz", target_loss=np.array([1.0, 2.0, 100.0]), energy=np.ones(3),
+             y0=np.zeros((3, 2)), yf=np.array([[2.0, 0], [0.5, 0], [0.1, 0]]))
+    table = {"rows": {"a": {"methods": {"sedc": {}, "pid": {}}}}}
+    assert "| a | 2 | — |" in rep._grid_medians(table, tmp_path)
+    assert "| a | 1 of 3 | 1 | 51 | 51 |" in rep._order_findings(table, tmp_path)
+    # a reading written for another code version says so
+    monkeypatch.setitem(rep.READINGS, "sweep", ("aaaaaaaaaaaa", "text"))
+    assert "may no longer fit" in rep._reading("sweep", "bbbbbbbbbbbb")
+    assert "may no longer fit" not in rep._reading("sweep", "aaaaaaaaaaaa")
 
 
 @pytest.mark.slow
