@@ -60,7 +60,7 @@ TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 6}}
 #: At preset cpu one SEDC model with GSF takes 11 min (kuramoto), 49 min (pendulum) and 61 min
 #: (burgers) on one core (`python bench/sedc.py`); the main table trains seven learned methods
 #: and the ablation eight models per system. Only the kuramoto main table keeps the full preset.
-#: ``REDUCED`` (kuramoto, swing39 and the oscillators): 1000 diffusion and 1200 inverse steps,
+#: ``REDUCED`` (kuramoto, swing39, the oscillators, rank_deficient and nonaffine_mimo): 1000 diffusion and 1200 inverse steps,
 #: one GSF round of 100 plans and at most 200 fine-tuning steps, instead of 2500, 3000, three
 #: rounds of 300 and 400. ``LEAN`` (pendulum and burgers, whose horizon of 128 steps and
 #: 128-cell state make each step 4-6× dearer): 600 / 800 steps, one GSF round of 50 plans
@@ -69,7 +69,8 @@ REDUCED: dict[str, Any] = {"train_steps": 1000, "inverse_steps": 1200, "gsf_roun
 LEAN: dict[str, Any] = {"train_steps": 600, "inverse_steps": 800, "gsf_rounds": 1, "gsf_samples": 50, "gsf_max_steps": 100}
 BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
     "cpu": {
-        **{u: REDUCED for u in ("main-swing39", "sweep", "dmd-gamma", "dmd-order", "ablate-kuramoto", "noise-kuramoto")},
+        **{u: REDUCED for u in ("main-swing39", "sweep", "dmd-gamma", "dmd-order", "ablate-kuramoto", "noise-kuramoto",
+                               "rank-deficient", "nonaffine")},
         **{u: LEAN for u in ("main-pendulum", "main-burgers", "ablate-pendulum", "ablate-burgers", "noise-burgers")},
     },
 }

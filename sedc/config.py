@@ -83,7 +83,7 @@ class SEDCConfig:
     guidance_steps: int = 2
     """Gradient steps on the clean-trajectory estimate per diffusion step (eq. 5 of sedc.diffusion), each with backtracking."""
     guidance_final_steps: int = 0
-    """Gradient steps of eq. 5 at the last diffusion step k = 0, where no later denoising pulls the plan back; 0 means guidance_steps. Used when the system is fully actuated or the plan is projected onto its transition constraints (`SEDC.final_guidance_steps` says why)."""
+    """Gradient steps of eq. 5 at the last diffusion step k = 0, where no later denoising pulls the plan back; 0 means guidance_steps. Used with DSD on a fully actuated system, or when the plan is projected onto its transition constraints (`SEDC.final_guidance_steps` says why)."""
     consistency: bool = True
     """Project every clean estimate of a state plan onto the transition constraints learned from the data for the directions the controls cannot move (`sedc.consistency`); applies with DSD on a system that is not fully actuated, and lets the final guidance steps run there too."""
     least_norm: bool = True

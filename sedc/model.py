@@ -486,14 +486,14 @@ class SEDC:
                 pool = pool.concat(fresh_train)
                 new = fresh_train if new is None else new.concat(fresh_train)
                 new_val = fresh_val if new_val is None else new_val.concat(fresh_val)
+                f = self.gsf_share(r + 1)  # the generated trajectories' share of batches and validation
                 if cfg.gsf_validation == "latest":
                     val_pool = fresh_val
                 else:  # every round's held-out generated trajectories plus data, in the batches' proportion
-                    f = self.gsf_share(r + 1)
                     n_old = len(val) if f == 0 else min(len(val), int(round(len(new_val) * (1 - f) / f)))
                     val_pool = new_val.concat(val[np.arange(n_old)]) if n_old else new_val
                 B = min(cfg.batch_size, len(pool))
-                n_new = int(round(self.gsf_share(r + 1) * B))
+                n_new = int(round(f * B))
                 pool_now, new_now = pool, new
 
                 def pick(g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
@@ -525,8 +525,8 @@ class SEDC:
         """Guidance steps at the last diffusion step: ``guidance_final_steps`` when the plan
         stays dynamically feasible while guidance moves it, else None (= ``guidance_steps``).
 
-        Feasible means: the system is `fully_actuated` with a well-conditioned input map
-        (`input_conditioning` ≥ `FINAL_STEPS_MIN_CONDITIONING`: the controls connect any two
+        Feasible means: DSD is on, the system is `fully_actuated` with a well-conditioned input
+        map (`input_conditioning` ≥ `FINAL_STEPS_MIN_CONDITIONING`: the controls connect any two
         nearby consecutive states at a moderate cost, so the inverse model is meaningful
         wherever guidance moves the plan), or the plan is projected onto the learned
         transition constraints after every step (`constraints`). Burgers is fully actuated
@@ -538,8 +538,13 @@ class SEDC:
         default). Without either, descent steps after the last denoising leave the set of
         states the controls can connect and trade the target for energy the plant never saves (oscillator, N = 2, M = 1, open loop, no projection: 0 / 8 / 32 extra steps gave
         target loss 3.1e-4 / 8.4e-4 / 7.5e-3 at J/J* 1.57 / 1.14 / 0.50; with the projection,
-        32 steps give target loss 3e-11 at J/J* 1.0001)."""
-        well_actuated = self.fully_actuated and self.input_conditioning >= FINAL_STEPS_MIN_CONDITIONING
+        32 steps give target loss 3e-11 at J/J* 1.0001). With DSD off (joint diffusion) no
+        inverse model ties the controls to the states: the controls are channels of the sample,
+        the energy term's gradient acts on them alone and the target on the states alone, so
+        final steps only shrink the controls (kuramoto, preset cpu, 128 steps: DiffPhyCon and
+        AdaptDiffuser returned u ≈ 0, energy 8e-14, at zero control's target loss 0.115);
+        joint diffusion gets none."""
+        well_actuated = self.config.dsd and self.fully_actuated and self.input_conditioning >= FINAL_STEPS_MIN_CONDITIONING
         if not self.config.guidance_final_steps or not (well_actuated or self._projection() is not None):
             return None
         return self.config.guidance_final_steps
@@ -551,23 +556,28 @@ class SEDC:
         random-control data, ``system.dataset(4, seed=0)``: the fewest singular values
         ``σ_i > 1e-6 σ_max`` over the four (kuramoto 8 of 8 with σ_min/σ_max = 0.82, burgers 128
         with 0.012; rank_deficient 1 of 2, σ ratio 1e-18; pendulum and oscillators 1 of 2)."""
-        sv = self._input_singular_values()
+        sv = self._input_svd()[0]
         return int((sv > 1e-6 * sv[:, :1]).sum(axis=1).min())
 
     @property
     def input_conditioning(self) -> float:
         """``σ_min / σ_max`` of the one-step input Jacobian, the smallest over the four points
         of `input_rank` (0 when M < N): kuramoto 0.82, burgers 0.012."""
-        sv = self._input_singular_values()
+        sv = self._input_svd()[0]
         return float((sv[:, -1] / sv[:, 0]).min()) if self.M >= self.N else 0.0
+
+    def _probe_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """States ``(4, N)`` and controls ``(4, M)`` where the input Jacobian is probed: the first
+        transitions of the card's own random-control data, ``system.dataset(4, seed=0)``."""
+        d = self.system.dataset(4, seed=0)
+        return d.y[:, 0], d.u[:, 0]
 
     def _input_svd(self) -> tuple[np.ndarray, np.ndarray]:
         """Singular values ``(4, min(M, N))`` and right singular vectors ``(4, M, M)`` (rows of
-        Vᵀ) of ``∂y_{t+1}/∂u_t`` at the four points of `input_rank`, computed once per model."""
+        Vᵀ) of ``∂y_{t+1}/∂u_t`` at the four `_probe_points`, computed once per model."""
         if getattr(self, "_input_sv", None) is None:
             N, M = self.N, self.M
-            d = self.system.dataset(4, seed=0)
-            y, u, eps = d.y[:, 0], d.u[:, 0], 1e-4
+            (y, u), eps = self._probe_points(), 1e-4
             Y = np.repeat(y, 2 * M, axis=0)
             U = np.repeat(u, 2 * M, axis=0).reshape(4, M, 2, M)
             for j in range(M):
@@ -577,10 +587,6 @@ class SEDC:
             jac = np.swapaxes((out[:, :, 0] - out[:, :, 1]) / (2 * eps), 1, 2)  # (4, N, M)
             _, self._input_sv, self._input_vt = np.linalg.svd(jac)
         return self._input_sv, self._input_vt
-
-    def _input_singular_values(self) -> np.ndarray:
-        """Singular values ``(4, min(M, N))`` of ``∂y_{t+1}/∂u_t`` at the four points of `input_rank`."""
-        return self._input_svd()[0]
 
     def control_null_space(self) -> np.ndarray | None:
         """Orthonormal basis ``N (M, M − r)`` of the control directions the plant cannot see, or
@@ -597,7 +603,7 @@ class SEDC:
         if getattr(self, "_null_space", False) is not False:
             return self._null_space
         self._null_space = None
-        sv, vt = self._input_svd()
+        vt = self._input_svd()[1]
         M, r = self.M, self.input_rank
         if r >= M:
             return None
@@ -606,8 +612,7 @@ class SEDC:
         if np.abs(proj - proj[:1]).max() > 1e-6:
             return None
         basis = bases[0]
-        d = self.system.dataset(4, seed=0)
-        y, u = d.y[:, 0], d.u[:, 0]
+        y, u = self._probe_points()
         c = np.random.default_rng(0).standard_normal((4, M - r))
         c /= np.linalg.norm(c, axis=1, keepdims=True)
         base = self.system.step(y, u)

@@ -490,6 +490,18 @@ def test_least_norm_drops_the_control_direction_the_plant_cannot_see(model, lin,
         assert sedc.SEDC(dynamics.make(name), preset="smoke").control_null_space() is None
 
 
+def test_final_guidance_steps_only_where_an_inverse_model_ties_controls_to_states() -> None:
+    """Kuramoto is fully actuated and well conditioned: DSD gets the final descent steps; joint
+    diffusion, whose controls are free channels of the sample, gets none (the energy term
+    alone would shrink them to zero); burgers is ill-conditioned and pendulum under-actuated."""
+    kuramoto = dynamics.make("kuramoto")
+    assert sedc.SEDC(kuramoto, preset="cpu").final_guidance_steps == sedc.make_config("cpu").guidance_final_steps
+    for name in ("sedc-no-dsd", "diffuser", "diffphycon", "adaptdiffuser"):
+        assert sedc.from_name(name, kuramoto, preset="cpu").final_guidance_steps is None, name
+    for name in ("burgers", "pendulum"):
+        assert sedc.SEDC(dynamics.make(name), preset="cpu").final_guidance_steps is None
+
+
 def test_gsf_share_grows_over_rounds() -> None:
     m = sedc.SEDC(dynamics.make("oscillator"), preset="smoke", gsf_new_fraction=0.5)
     assert [m.gsf_share(r) for r in (1, 2, 3)] == [0.5, 0.75, 0.875]
