@@ -49,9 +49,11 @@ SECTIONS = ("main", "sweep", "ablate", "dmd-gamma", "dmd-order", "rank-deficient
 MAIN_SYSTEMS = ("pendulum", "kuramoto", "burgers", "swing39")
 ABLATE_SYSTEMS = ("burgers", "kuramoto", "pendulum")
 NOISE_SYSTEMS = ("kuramoto", "burgers")
-#: Methods of the main comparison: the paper's main table, then the true-model NMPC and oracle
-#: (the MPC table and the summary's energy ratio). Those that do not apply to a system are left out.
-MAIN_METHODS = ("pid", "bppo", "bc", "decision-diffuser", "rdm", "diffphycon", "adaptdiffuser", "sedc", "nmpc", "oracle")
+#: Methods of the main comparison: the paper's main table; SEDC's closed-loop execution (the
+#: same model: RDM and PID act on the measured state, so SEDC is compared in both executions);
+#: then the true-model NMPC and oracle (the MPC table and the summary's energy ratio). Those
+#: that do not apply to a system are left out.
+MAIN_METHODS = ("pid", "bppo", "bc", "decision-diffuser", "rdm", "diffphycon", "adaptdiffuser", "sedc", "sedc-cl", "nmpc", "oracle")
 #: Tasks per unit where a preset's default (`experiments.TASKS`) would not fit the report's budget
 #: (the burgers oracle takes ~2.5 min per task on one core).
 TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 6}}
@@ -225,7 +227,8 @@ def _main_unit(name: str) -> Unit:
 
     def findings(data: dict[str, Any], folder: Path) -> str:
         ms = data["summary"]["methods"]
-        text = _medians(folder, list(ms))
+        text = f"Reference: zero control (u = 0) on the same tasks has target loss {_zero_control(data['summary']):.3g}.\n\n"
+        text += _medians(folder, list(ms))
         sedc, dd = ms.get("sedc"), ms.get("decision-diffuser")
         if name in paper.CLAIMS and sedc and dd and sedc["status"] == dd["status"] == "ok" and dd["target_loss"]:
             change = 100 * (1 - sedc["target_loss"] / dd["target_loss"])
@@ -394,38 +397,52 @@ def select_units(names: tuple[str, ...]) -> list[Unit]:
 TRUE_MODEL = ("nmpc", "oracle", "min-energy", "linear-mpc")
 
 
+#: SEDC's executions in the main comparison, as the summary names them.
+EXECUTIONS = {"sedc": "open loop", "sedc-cl": "closed loop"}
+
+
+def _verdict(ours: dict[str, Any], rivals: dict[str, dict[str, Any]]) -> str:
+    """One execution of SEDC against the model-free baselines that ran."""
+    tl = ours["target_loss"]
+    if not rivals:
+        return "no model-free baseline ran beside it"
+    best = min(rivals, key=lambda m: rivals[m]["target_loss"])
+    bl = rivals[best]["target_loss"]
+    beaten = sorted(m for m, s in rivals.items() if s["target_loss"] < tl)
+    if not beaten:
+        return f"{tl:.3g}, beats every model-free baseline; the best of them, {best}, is {bl / tl:.3g}× higher ({bl:.3g})"
+    return f"{tl:.3g}, does not beat {', '.join(beaten)}; the best, {best}, reaches {bl:.3g} ({tl / bl:.3g}× lower)"
+
+
 def verdicts(summaries: dict[str, Any]) -> str:
-    """Per system: does SEDC beat every baseline that ran, by how much (the model-free ones: learned
-    and PID first, then the true-model NMPC); its energy against the oracle's."""
-    lines = ["## Summary", ""]
+    """Per system: does SEDC (open and closed loop) beat every baseline that ran, by how much
+    (the model-free ones: learned methods and PID; then the true-model NMPC); its energy
+    against the oracle's."""
+    lines = ["## Summary", "",
+             "Target loss of SEDC in each execution against the model-free baselines (learned from the same data, or "
+             "PID tuned on it), then the true-model MPC, and SEDC's energy against the oracle's (the true-model "
+             "minimum-energy solution that reaches the target).", ""]
     for name, summary in summaries.items():
         ms = summary["methods"]
-        ours = ms.get("sedc")
-        if ours is None or ours["status"] != "ok":
-            lines.append(f"- **{name}**: SEDC did not run ({ours['status'] if ours else 'absent'}).")
+        runs = {m: ms[m] for m in EXECUTIONS if m in ms and ms[m]["status"] == "ok"}
+        if not runs:
+            status = ms.get("sedc", {}).get("status", "absent")
+            lines.append(f"- **{name}**: SEDC did not run ({status}).")
             continue
         ok = {m: s for m, s in ms.items() if not m.startswith("sedc") and m != "oracle" and s["status"] == "ok"}
         rivals = {m: s for m, s in ok.items() if m not in TRUE_MODEL}
-        tl = ours["target_loss"]
-        if not rivals:
-            text = "no model-free baseline ran beside SEDC."
-        else:
-            best = min(rivals, key=lambda m: rivals[m]["target_loss"])
-            bl = rivals[best]["target_loss"]
-            beaten = sorted(m for m, s in rivals.items() if s["target_loss"] < tl)
-            if not beaten:
-                text = (f"SEDC beats every model-free baseline that ran; the best of them, {best}, has a {bl / tl:.3g}× "
-                        f"higher target loss ({bl:.3g} against {tl:.3g}).")
-            else:
-                text = (f"SEDC ({tl:.3g}) does not beat {', '.join(beaten)}; the best model-free baseline, {best}, "
-                        f"reaches {bl:.3g} ({tl / bl:.3g}× lower than SEDC).")
+        parts = [f"SEDC {EXECUTIONS[m]} {_verdict(s, rivals)}" for m, s in runs.items()]
+        text = "; ".join(parts) + "."
+        best_tl = min(s["target_loss"] for s in runs.values())
         for m in (m for m in TRUE_MODEL if m in ok):
             ml = ok[m]["target_loss"]
-            text += (f" The true-model {m} reaches {ml:.3g} ({'below' if ml < tl else 'above'} SEDC's, at energy "
+            text += (f" The true-model {m} reaches {ml:.3g} ({'below' if ml < best_tl else 'above'} SEDC's best, at energy "
                      f"{ok[m]['energy']:.3g}).")
         oracle = ms.get("oracle")
         if oracle and oracle["status"] == "ok" and oracle["energy"]:
-            text += f" SEDC's energy is {ours['energy'] / oracle['energy']:.3g}× the oracle's ({ours['energy']:.3g} against {oracle['energy']:.3g}; oracle target loss {oracle['target_loss']:.2g})."
+            text += (" SEDC's energy: " + ", ".join(f"{EXECUTIONS[m]} {s['energy'] / oracle['energy']:.3g}× the oracle's"
+                                                   for m, s in runs.items())
+                     + f" ({oracle['energy']:.3g}; oracle target loss {oracle['target_loss']:.2g}).")
         lines.append(f"- **{name}**: {text}")
     return "\n".join(lines) + "\n"
 
@@ -435,7 +452,7 @@ def _mpc_table(summaries: dict[str, Any]) -> str:
     lines = ["## MPC against SEDC, with timings", "", "From the main comparison above. Seconds: train + plan for all tasks.", "",
              "| system | method | target loss | energy | seconds | paper (loss / energy / s) |", "|---|---|---|---|---|---|"]
     for name, summary in summaries.items():
-        for m in ("nmpc", "oracle", "sedc"):
+        for m in ("nmpc", "oracle", "sedc", "sedc-cl"):
             s = summary["methods"].get(m)
             if s is None:
                 continue

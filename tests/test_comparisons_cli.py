@@ -199,6 +199,22 @@ def test_report_findings_helpers(tmp_path, monkeypatch) -> None:
     assert "may no longer fit" not in rep._reading("sweep", "aaaaaaaaaaaa")
 
 
+def test_report_verdicts_name_each_execution_and_the_true_model_apart() -> None:
+    from comparisons import report as rep
+
+    def m(tl: float, e: float = 1.0) -> dict:
+        return {"status": "ok", "target_loss": tl, "energy": e}
+
+    ms = {"pid": m(0.1), "rdm": m(1e-8), "sedc": m(1e-6, 2.0), "sedc-cl": m(1e-9, 1.5), "nmpc": m(1e-20), "oracle": m(1e-22, 1.0)}
+    text = rep.verdicts({"kuramoto": {"methods": ms}})
+    assert "SEDC open loop 1e-06, does not beat rdm" in text
+    assert "SEDC closed loop 1e-09, beats every model-free baseline; the best of them, rdm, is 10× higher" in text
+    assert "true-model nmpc reaches 1e-20 (below" in text  # NMPC is not counted among the rivals
+    assert "open loop 2× the oracle's, closed loop 1.5× the oracle's" in text
+    ms["sedc"] = ms["sedc-cl"] = {"status": "failed: x", "target_loss": None, "energy": None}
+    assert "SEDC did not run (failed: x)" in rep.verdicts({"kuramoto": {"methods": ms}})
+
+
 @pytest.mark.slow
 def test_full_report_on_smoke(tmp_path) -> None:
     _run(["report", "--preset", "smoke", "--tasks", "2", "--out", str(tmp_path / "r")])
