@@ -440,7 +440,7 @@ def verdicts(summaries: dict[str, Any]) -> str:
                      f"{ok[m]['energy']:.3g}).")
         oracle = ms.get("oracle")
         if oracle and oracle["status"] == "ok" and oracle["energy"]:
-            text += (" SEDC's energy: " + ", ".join(f"{EXECUTIONS[m]} {s['energy'] / oracle['energy']:.3g}× the oracle's"
+            text += (" SEDC's energy: " + ", ".join(f"{EXECUTIONS[m]} {s['energy'] / oracle['energy']:.2f}× the oracle's"
                                                    for m, s in runs.items())
                      + f" ({oracle['energy']:.3g}; oracle target loss {oracle['target_loss']:.2g}).")
         lines.append(f"- **{name}**: {text}")
@@ -466,6 +466,27 @@ def _mpc_table(summaries: dict[str, Any]) -> str:
 #: code version of that run, markdown). A reading of another code version is printed with a
 #: warning that the numbers above may no longer fit it.
 READINGS: dict[str, tuple[str, str]] = {
+    "main-swing39": ("86ac81abc908", (
+        "closed loop, SEDC beats every baseline by 300× (2.0e-9 against DecisionDiffuser's 6.0e-7). Open loop it "
+        "does not: 7.8e-7 is 29 % above DecisionDiffuser's, where the paper has it 60.5 % below, and it spends "
+        "more (4.29 against 3.67; the oracle 2.93). The open-loop error is uniform over the tasks (median 7.1e-7, "
+        "SE 10 % of the mean), so it is the inverse models' one-step error accumulating over 32 steps rather than a "
+        "few failed plans, and both methods share it; closed-loop execution corrects it at every step. At this "
+        "budget (one GSF round of 100 plans) SEDC's additions over DecisionDiffuser, DMD and GSF, buy nothing "
+        "on swing39; which of the two costs the energy is not measured here (the ablation runs on burgers, "
+        "kuramoto and pendulum). DiffPhyCon and AdaptDiffuser (joint diffusion) stay at zero control's level "
+        "(0.166), as on kuramoto; NMPC takes 15 min for the 50 tasks, SEDC 6 min including training."
+    )),
+    "main-kuramoto": ("86ac81abc908", (
+        "closed loop, SEDC beats every baseline (1.3e-9, RDM next at 1.0e-8); open loop, the paper's protocol, "
+        "its mean 1.2e-6 is below DecisionDiffuser's 3.6e-6 but above RDM's 1.0e-8. RDM re-plans on the measured "
+        "state, a closed-loop method, so the like-for-like comparison is SEDC closed loop; and the open-loop mean "
+        "is carried by a few tasks (± 9.7e-7; median 7.1e-9 against RDM's 6.8e-9). Every method that reaches the "
+        "target spends the oracle's energy (1.709): on these tasks guidance finds the minimum-energy plan, where the "
+        "paper's SEDC spends half of its baselines'. DiffPhyCon and AdaptDiffuser, joint diffusion over states "
+        "and controls, stay near zero control's 0.115: their generated controls are not consistent with their "
+        "states, the failure DSD removes (the ablation's w/o DSD row)."
+    )),
     "dmd-gamma": ("79f3e5581165", (
         "the means are carried by one or two of the 50 tasks per cell (at γ = 4 one task of SEDC's has target loss "
         "2.0e-2 and makes the whole mean; at γ = 2 one of O1-only's, 2.0e-2), so the mean columns say little about "

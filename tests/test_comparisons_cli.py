@@ -210,7 +210,7 @@ def test_report_verdicts_name_each_execution_and_the_true_model_apart() -> None:
     assert "SEDC open loop 1e-06, does not beat rdm" in text
     assert "SEDC closed loop 1e-09, beats every model-free baseline; the best of them, rdm, is 10× higher" in text
     assert "true-model nmpc reaches 1e-20 (below" in text  # NMPC is not counted among the rivals
-    assert "open loop 2× the oracle's, closed loop 1.5× the oracle's" in text
+    assert "open loop 2.00× the oracle's, closed loop 1.50× the oracle's" in text
     ms["sedc"] = ms["sedc-cl"] = {"status": "failed: x", "target_loss": None, "energy": None}
     assert "SEDC did not run (failed: x)" in rep.verdicts({"kuramoto": {"methods": ms}})
 
