@@ -466,6 +466,48 @@ def _mpc_table(summaries: dict[str, Any]) -> str:
 #: code version of that run, markdown). A reading of another code version is printed with a
 #: warning that the numbers above may no longer fit it.
 READINGS: dict[str, tuple[str, str]] = {
+    "sweep": ("86ac81abc908", (
+        "the target loss falls 190× from 50 to 5000 training trajectories (1.9e-4 → 1.0e-6), and from 1000 "
+        "trajectories (20 %) on it is below the paper's full-data SEDC (8.9e-6). The 10 % and 100 % rows are the "
+        "same models as the kuramoto ablation's full SEDC (same data, seed and budget) and agree with it to the "
+        "last digit. Only SEDC runs here: the baselines' curves are not measured."
+    )),
+    "main-burgers": ("86ac81abc908", (
+        "SEDC does not beat every baseline here. Open loop (8.4e-4) it is behind RDM (2.0e-4) and DecisionDiffuser "
+        "(5.9e-4); closed loop (2.6e-4, median 1.2e-4) it is close to RDM (2.0e-4, median 1.0e-4), which also "
+        "re-plans on the measured state, but not below it; and it spends the most energy of the learned methods "
+        "that reach the target (0.61, 2.7× the oracle's 0.22). This is the budget's doing: "
+        "600 diffusion steps and one GSF round of 50 plans, where at preset cpu's full training SEDC reaches 6.9e-4 "
+        "open loop and 2.1e-5 closed loop (`python bench/sedc.py burgers`, outside this run). On burgers the "
+        "input map is ill-conditioned (forcing at high wavenumbers is damped within one interval), so SEDC's "
+        "convolutional inverse model is its weak part, and guidance gets no final descent steps there (they "
+        "would find states the inverse model maps to cheap controls the plant does not follow; "
+        "`SEDC.final_guidance_steps`), so the plans stay near the data's energy. Six tasks only: the SEs are "
+        "wide (± 40 %)."
+    )),
+    "ablate-kuramoto": ("86ac81abc908", (
+        "DSD is what makes SEDC work here: without it (joint diffusion of states and controls) the plans end "
+        "further from the target than zero control (1.15 and 0.464 against 0.115) at 20-60× the energy, their "
+        "generated controls not consistent with their states (the paper: 370-610× worse without DSD; here "
+        "10^5×). DMD helps at both sizes, clearest in the medians (7.6× at 10 %, 19× at 100 %; the paper 4.7× "
+        "and 2.0× in means). GSF's one round of 100 plans lowers the median 1.7× at 10 % and changes nothing at "
+        "100 % (identical figures: its fine-tuning did not improve the validation loss, so the weights before it "
+        "were kept), and it cannot lower the energy, which is the oracle's (1.709) for every variant with DSD; "
+        "the paper's 13 % energy cut is of plans that spent twice its baselines' energy."
+    )),
+    "main-pendulum": ("86ac81abc908", (
+        "SEDC beats every baseline in both executions, but open loop only by a hair: 4.58e-8 against "
+        "DecisionDiffuser's 4.61e-8 (within one SE; medians 9.9e-9 and 1.1e-8); closed loop 2.6e-9. Both are four "
+        "orders below the paper's 3.5e-4 (on these tasks zero control already reaches 8.8e-4)."
+        " SEDC spends 1.97× the oracle's energy where DecisionDiffuser spends 1.17×: at this budget (600 "
+        "steps, one GSF round of 50 plans) SEDC's additions raise the energy instead of lowering it, as on "
+        "swing39; at preset cpu's full training (`python bench/sedc.py pendulum`, outside this run) SEDC spent "
+        "1.15×. The pendulum ablation unit is what would attribute it to DMD or GSF. The offline-RL baselines "
+        "(BC, BPPO) stay at zero control's level with nearly no control (energy ≤ 1.5e-5); the joint-diffusion "
+        "ones end at or above it (1.3e-3, 9.7e-4) while spending 45-60× the oracle's energy; PID, "
+        "tuned over a grid of gains on 16 training tasks, ends further from the targets than zero control "
+        "(0.315): not looked into."
+    )),
     "main-swing39": ("86ac81abc908", (
         "closed loop, SEDC beats every baseline by 300× (2.0e-9 against DecisionDiffuser's 6.0e-7). Open loop it "
         "does not: 7.8e-7 is 29 % above DecisionDiffuser's, where the paper has it 60.5 % below, and it spends "
@@ -499,18 +541,20 @@ READINGS: dict[str, tuple[str, str]] = {
         "diffusion misses by 1e-2. The plant sees only u1 + u2: joint diffusion must generate the split too and "
         "spends its capacity on a direction that changes nothing, while DSD's inverse model plus the least-norm "
         "step (the null space of ∂y_(t+1)/∂u, found by probing) return the minimum-norm split u1 = u2.")),
-    "nonaffine": ("79f3e5581165", (
-        "neither variant does anything useful: both are within 2 % of zero control's target loss (above), at "
-        "energy 0.002-0.005 against the oracle's 0.173. The control enters as u1² − u2², so u and −u give the "
-        "same transition, and for the data's symmetric U(−1, 1) controls the inverse model's regression target "
-        "E[u | transition] is 0; joint diffusion averages the two branches in the same way. What would work is an inverse that "
-        "picks one preimage (e.g. the least-norm solution of u1² − u2² = s); not built.")),
+    "nonaffine": ("86ac81abc908", (
+        "DSD's lower target loss (0.019 against joint diffusion's 0.28, −93 %; the paper −38 %) does not mean it "
+        "controls the system: its 0.019 is zero control's (above), at energy 0.0013 against the oracle's 0.173. "
+        "The control enters as u1² − u2², so u and −u give the same transition, and for the data's symmetric "
+        "U(−1, 1) controls the inverse model's regression target E[u | transition] is 0: DSD returns controls "
+        "near zero. Joint diffusion, at this budget, generates controls that do not match its states and ends "
+        "further away than doing nothing (energy 1.49). What would work is an inverse that picks one preimage "
+        "(e.g. the least-norm solution of u1² − u2² = s); not built.")),
     "linear-check": ("79f3e5581165", (
         "guidance plus the final descent solve the convex minimum-energy problem on every task from round 0 "
         "(J/J* = 1.0000), so GSF cannot lower the guided energy further; what it improves is the model itself: "
         "the unguided plans' J/J* falls 9.61 → 4.88 → 1.68 → 1.15 (−49 %, −66 %, −31 % per round) for SEDC "
         "and 10.69 → 1.19 for DMD's linear mode, which is the paper's claim in the form a linear system allows.")),
-    "dmd-order": ("79f3e5581165", (
+    "dmd-order": ("86ac81abc908", (
         "linear and quadratic work for all three variants (medians 2e-11 and 2e-7). The cubic row fails for all "
         "three alike, and not only on the few far targets (above: the tasks with |x1(T)| ≤ 1 still have median "
         "7e-3). The cause is the inverse model, which the three variants share in kind, not the state plan. "
