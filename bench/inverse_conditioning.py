@@ -53,8 +53,9 @@ def best_controls(system: dynamics.ControlSystem, y_t: np.ndarray, y_next: np.nd
     step = lambda v: system.simulate(y_t, v[:, None, :])[:, -1]  # noqa: E731
     u = u.astype(np.float64).copy()
     for _ in range(iters):
-        r = step(u) - y_next
-        J = np.stack([(step(u + h * np.eye(u.shape[1])[j]) - step(u)) / h for j in range(u.shape[1])], axis=-1)
+        f0 = step(u)
+        r = f0 - y_next
+        J = np.stack([(step(u + h * np.eye(u.shape[1])[j]) - f0) / h for j in range(u.shape[1])], axis=-1)
         JtJ = np.einsum("kni,knj->kij", J, J) + 1e-12 * np.eye(u.shape[1])
         u -= np.linalg.solve(JtJ, np.einsum("kni,kn->ki", J, r)[..., None])[..., 0]
     return u, ((step(u) - y_next) ** 2).sum(-1)

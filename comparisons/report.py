@@ -186,6 +186,11 @@ def _grid_medians(table: dict[str, Any], folder: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _zero_line(summary: dict[str, Any]) -> str:
+    """The page's line quoting `_zero_control` for a comparison's tasks."""
+    return f"Reference: zero control (u = 0) on the same tasks has target loss {_zero_control(summary):.3g}.\n\n"
+
+
 def _zero_control(summary: dict[str, Any]) -> float:
     """Mean target loss of u = 0 on the summary's tasks (`ControlSystem.tasks` of its seed)."""
     system = dynamics.make(summary["system"], **summary.get("params", {}))
@@ -227,8 +232,7 @@ def _main_unit(name: str) -> Unit:
 
     def findings(data: dict[str, Any], folder: Path) -> str:
         ms = data["summary"]["methods"]
-        text = f"Reference: zero control (u = 0) on the same tasks has target loss {_zero_control(data['summary']):.3g}.\n\n"
-        text += _medians(folder, list(ms))
+        text = _zero_line(data["summary"]) + _medians(folder, list(ms))
         sedc, dd = ms.get("sedc"), ms.get("decision-diffuser")
         if name in paper.CLAIMS and sedc and dd and sedc["status"] == dd["status"] == "ok" and dd["target_loss"]:
             change = 100 * (1 - sedc["target_loss"] / dd["target_loss"])
@@ -344,8 +348,7 @@ def _dsd_unit(section: str, name: str) -> Unit:
 
     def findings(data: dict[str, Any], folder: Path) -> str:
         ms = data["summary"]["methods"]
-        return (f"Reference: zero control (u = 0) on the same tasks has target loss {_zero_control(data['summary']):.3g}.\n\n"
-                + _medians(folder, list(ms)))
+        return _zero_line(data["summary"]) + _medians(folder, list(ms))
 
     return Unit(section, section, run, render, findings)
 
