@@ -83,7 +83,7 @@ def _common(p: argparse.ArgumentParser, out: str) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--threads", type=int, default=None,
                    help="torch CPU threads per process (default: 1 with preset smoke, whose tiny networks run fastest "
-                        "on one thread, or with --jobs > 1; else min(4, CPU count))")
+                        "on one thread, or with --jobs or --units-at-once > 1; else min(4, CPU count))")
     p.add_argument("--jobs", type=int, default=1,
                    help="worker processes that train and plan the methods side by side, with the results of "
                         "--jobs 1 (default 1; kuramoto --methods all --preset cpu on two cores: 31 min with --jobs 2, "
@@ -155,6 +155,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"comma-separated subset of {', '.join(SECTIONS)}, or unit names such as main-kuramoto")
     p.add_argument("--resume", action="store_true",
                    help="keep the units already in --out that ran with the same settings and code version; run the rest")
+    p.add_argument("--units-at-once", type=int, default=1,
+                   help="units run side by side, each in a process of its own, longest first (default 1; on two cores "
+                        "use 2, with one torch thread each: the 15 units take 6.2 core-hours, about 3.1 h two at a time)")
     _common(p, "docs/results")
     return parser
 
@@ -212,7 +215,8 @@ def set_threads(args: argparse.Namespace) -> int:
     if jobs < 1:
         raise ValueError(f"--jobs must be a positive integer; got {jobs}")
     n = args.threads if getattr(args, "threads", None) is not None else (
-        1 if getattr(args, "preset", "cpu") == "smoke" or jobs > 1 else min(4, os.cpu_count() or 1))
+        1 if getattr(args, "preset", "cpu") == "smoke" or jobs > 1 or getattr(args, "units_at_once", 1) > 1
+        else min(4, os.cpu_count() or 1))
     if n < 1:
         raise ValueError(f"--threads must be a positive integer; got {n}")
     args.threads = n
@@ -268,7 +272,7 @@ def _dispatch(args: argparse.Namespace, argv: Sequence[str]) -> int:
     elif args.command == "report":
         sections = tuple(x.strip() for x in args.sections.split(",") if x.strip())
         page = report(out, preset=args.preset, seeds=seeds, n_tasks=args.tasks, sections=sections, progress=progress,
-                      jobs=args.jobs, threads=args.threads, resume=args.resume)
+                      jobs=args.jobs, threads=args.threads, resume=args.resume, units_at_once=args.units_at_once)
         print(f"wrote {page}")
         return 0
     else:  # argparse restricts the choices; this line is unreachable

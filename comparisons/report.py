@@ -31,6 +31,7 @@ import datetime
 import hashlib
 import json
 import shutil
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,7 +44,7 @@ from dynamics.metrics import evaluate
 
 from . import experiments, paper
 from . import methods as registry
-from .harness import compare, fmt, markdown_table, write_json, write_text
+from .harness import compare, fmt, markdown_table, worker_pool, write_json, write_text
 
 SECTIONS = ("main", "sweep", "ablate", "dmd-gamma", "dmd-order", "rank-deficient", "nonaffine", "noise", "linear-check")
 MAIN_SYSTEMS = ("pendulum", "kuramoto", "burgers", "swing39")
@@ -186,6 +187,28 @@ def _grid_medians(table: dict[str, Any], folder: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _null_share(folder: Path, methods: list[str], B: np.ndarray) -> str:
+    """One line: per method, the share of its saved controls ``u`` (B, T, M) in the null
+    space of the input matrix ``B`` (N, M), ``‖P u‖ / ‖u‖`` over all tasks and steps with
+    ``P`` the projector onto null(B) — the part of the control that moves nothing (0 for the
+    least-norm control). Empty when ``B`` has full column rank."""
+    _, sv, vt = np.linalg.svd(B)
+    rank = int((sv > 1e-12 * sv.max()).sum())
+    if rank == B.shape[1]:
+        return ""
+    V = vt[rank:].T  # (M, M - rank): an orthonormal basis of null(B)
+    parts = []
+    for m in methods:
+        f = folder / "controls" / f"{m}.npz"
+        if f.exists():
+            with np.load(f) as z:
+                u = z["u"]
+            norm = np.sqrt((u**2).sum())
+            parts.append(f"{m} {np.sqrt(((u @ V) ** 2).sum()) / norm:.2g}" if norm else f"{m} —")
+    return ("Share of the controls that lies in the null space of B, ‖P u‖ / ‖u‖ over all tasks and steps (0 for the "
+            "minimum-norm split): " + ", ".join(parts) + ".\n\n") if parts else ""
+
+
 def _zero_line(summary: dict[str, Any]) -> str:
     """The page's line quoting `_zero_control` for a comparison's tasks."""
     return f"Reference: zero control (u = 0) on the same tasks has target loss {_zero_control(summary):.3g}.\n\n"
@@ -266,16 +289,19 @@ def _ablate_unit(name: str) -> Unit:
     def findings(table: dict[str, Any], folder: Path) -> str:
         ref = paper.ABLATION[name]
         lines = ["What each component does (target loss without it ÷ with it; > 1: the component helps), beside the paper's ratio, "
-                 "and GSF's change of energy:", "",
-                 "| row | w/o DSD | w/o DMD | w/o GSF | GSF energy change | paper: w/o DSD / DMD / GSF |", "|---|---|---|---|---|---|"]
+                 "and the energy change that DMD and GSF bring (full SEDC's energy ÷ the variant's without it, − 1):", "",
+                 "| row | w/o DSD | w/o DMD | w/o GSF | DMD energy change | GSF energy change | paper: w/o DSD / DMD / GSF |",
+                 "|---|---|---|---|---|---|---|"]
         for label, row in table["rows"].items():
             ms, i = row["methods"], 0 if label == "10%" else 1
             full = ms.get("sedc", {})
             ok = lambda m: ms.get(m, {}).get("status") == "ok" and full.get("status") == "ok"  # noqa: E731
             cell = lambda m: f"{ms[m]['target_loss'] / full['target_loss']:.3g}" if ok(m) and full["target_loss"] else "—"  # noqa: E731
-            gsf = (f"{100 * (full['energy'] / ms['sedc-no-gsf']['energy'] - 1):+.1f} %" if ok("sedc-no-gsf") and ms["sedc-no-gsf"]["energy"] else "—")
+            change = lambda m: (f"{100 * (full['energy'] / ms[m]['energy'] - 1):+.1f} %"  # noqa: E731
+                                if ok(m) and ms[m]["energy"] else "—")
             theirs = " / ".join(f"{ref[m][i] / ref['sedc'][i]:.3g}" for m in ("sedc-no-dsd", "sedc-no-dmd", "sedc-no-gsf"))
-            lines.append(f"| {label} | {cell('sedc-no-dsd')} | {cell('sedc-no-dmd')} | {cell('sedc-no-gsf')} | {gsf} | {theirs} |")
+            lines.append(f"| {label} | {cell('sedc-no-dsd')} | {cell('sedc-no-dmd')} | {cell('sedc-no-gsf')} | "
+                         f"{change('sedc-no-dmd')} | {change('sedc-no-gsf')} | {theirs} |")
         return "\n".join(lines) + f"\n\nThe paper on GSF's energy: {paper.CLAIMS['gsf']}.\n\n" + _grid_medians(table, folder)
 
     return Unit(unit, "ablate", run, render, findings)
@@ -348,7 +374,9 @@ def _dsd_unit(section: str, name: str) -> Unit:
 
     def findings(data: dict[str, Any], folder: Path) -> str:
         ms = data["summary"]["methods"]
-        return _zero_line(data["summary"]) + _medians(folder, list(ms))
+        system = dynamics.make(data["system"])
+        null = _null_share(folder, list(ms), np.asarray(system.B)) if isinstance(system, dynamics.LinearSystem) else ""
+        return _zero_line(data["summary"]) + null + _medians(folder, list(ms))
 
     return Unit(section, section, run, render, findings)
 
@@ -498,6 +526,55 @@ READINGS: dict[str, tuple[str, str]] = {
         "were kept), and it cannot lower the energy, which is the oracle's (1.709) for every variant with DSD; "
         "the paper's 13 % energy cut is of plans that spent twice its baselines' energy."
     )),
+    "noise-kuramoto": ("86ac81abc908", (
+        "the target loss grows with the noise on the training states at every step (means 1.1e-5, 3.4e-5, "
+        "3.2e-4, 8.3e-2; medians 2.6e-8, 1.4e-6, 6.9e-5, 6.9e-2), close to the paper's at σ ≤ 0.01 (1.3×, 2.8×, "
+        "0.57×) and 26× above it at σ = 0.1, where the plans end near zero control's 0.115 at half the oracle's "
+        "energy (0.78 against 1.71). σ = 0.1 on both y_t and y_(t+1) is as large as what one step of the "
+        "data's controls changes (dt·std(u) = 0.1·√2 per phase, from the card), so the inverse model, which "
+        "reads u_t off that change, sees a signal-to-noise ratio near one and, as any regression on noisy "
+        "inputs, shrinks its gain towards zero: smaller controls, not cheaper plans (the same drop of energy "
+        "as on burgers, which keeps more of its signal at σ = 0.1; not measured one component at a time)."
+    )),
+    "noise-burgers": ("86ac81abc908", (
+        "noise on the training states up to σ = 0.01 costs little (mean 4.2e-3 → 4.6e-3, median 8.5e-4 → "
+        "1.4e-3), σ = 0.1 costs 3.5× in the mean and 11× in the median (the paper: 7.1× from σ = 0 to 0.1). "
+        "The energy falls as the noise grows (0.62 → 0.33 at σ = 0.1): the plans do not get cheaper, the "
+        "controls get smaller, as a regression whose inputs (here the noisy states the inverse model reads "
+        "the control from) carry noise shrinks its gain towards zero; that is the textbook effect, not "
+        "measured here one component at a time. The σ = 0 row (2000 trajectories, 50 tasks, LEAN budget) is "
+        "42× the paper's 9.8e-5; its median, 8.5e-4, is the level of the main table's 6 tasks (8.4e-4)."
+    )),
+    "ablate-burgers": ("86ac81abc908", (
+        "DSD is what makes SEDC work on burgers too: without it the plans end 50× further from the target (0.16 "
+        "and 0.47, medians 0.06) at 25-40× the energy. DMD, at this budget (600 diffusion steps), hurts: w/o DMD "
+        "is better at both sizes (2.1e-3 against 2.9e-3 at 10 %, 1.2e-3 against 9.3e-3 at 100 %; medians 5.3e-4 "
+        "against 1.0e-3 and 6.5e-4 against 1.6e-3), and at 100 % DMD doubles the energy (+119 %, 1.33 against "
+        "0.61; the main table's oracle spends 0.22). The paper has DMD 2.2-2.3× better. The same holds on the "
+        "pendulum at 600 steps (DMD +61-128 % energy, same target loss), while on kuramoto at 1000 steps DMD "
+        "helps (3.3× at 100 %, its ablation): DMD's two U-Nets and their product with y_c have more to learn than "
+        "one U-Net, and 600 steps may be too few for them (a guess: no unit runs one system at two budgets). GSF's one round of 50 plans helps at 10 % (1.8×, energy +0.4 %) and changes nothing at "
+        "100 % (identical figures: its fine-tuning did not improve the validation loss). More data makes full "
+        "SEDC worse here (9.3e-3 against 2.9e-3; medians 1.6e-3 against 1.0e-3) but not w/o DMD (1.2e-3 "
+        "against 2.1e-3): the same 600 steps see each trajectory a tenth as often (whether that is why is not "
+        "measured). Every figure is 5-94× above the paper's: the short budget, and this toolkit's Burgers card, "
+        "which fixes details the paper leaves open."
+    )),
+    "ablate-pendulum": ("86ac81abc908", (
+        "on the pendulum only DSD changes the target loss: without it (joint diffusion) the plans end at "
+        "1.1e-3 to 1.4e-3, zero control's level (8.8e-4, main table), 2.5-3×10^4 times above full SEDC. The "
+        "three variants with DSD reach the same target loss to two digits (means 4.6e-8, medians 1.05e-8), as "
+        "does DecisionDiffuser in the main table (also a state plan plus an inverse model): the target loss is "
+        "set by the inverse model's open-loop error, which closed-loop execution removes (2.6e-9, main table), "
+        "not by the state plan, so DMD and GSF cannot show in it (the paper has them 1.8-3.2× better). What they "
+        "change is the energy, and at this budget (600 steps, one GSF round of 50 plans) for the worse: DMD "
+        "raises it by 61 % at 10 % of the data and 128 % at 100 % (full SEDC 1.93× and 3.72× the main table's "
+        "oracle energy 0.0015, w/o DMD 1.20× and 1.63×), GSF by 0 % and 23 % (the paper: a 13-38 % cut). "
+        "So the main table's SEDC energy (1.97× the oracle's, where DecisionDiffuser spends 1.17×) is DMD's "
+        "doing; why DMD's plans cost more here is not measured (their smoothness would say). More data "
+        "raises the energy of every variant with DSD (the same 600 steps see each trajectory a tenth as often; "
+        "whether that is the cause is not measured)."
+    )),
     "main-pendulum": ("86ac81abc908", (
         "SEDC beats every baseline in both executions, but open loop only by a hair: 4.58e-8 against "
         "DecisionDiffuser's 4.61e-8 (within one SE; medians 9.9e-9 and 1.1e-8); closed loop 2.6e-9. Both are four "
@@ -505,11 +582,17 @@ READINGS: dict[str, tuple[str, str]] = {
         " SEDC spends 1.97× the oracle's energy where DecisionDiffuser spends 1.17×: at this budget (600 "
         "steps, one GSF round of 50 plans) SEDC's additions raise the energy instead of lowering it, as on "
         "swing39; at preset cpu's full training (`python bench/sedc.py pendulum`, outside this run) SEDC spent "
-        "1.15×. The pendulum ablation unit is what would attribute it to DMD or GSF. The offline-RL baselines "
+        "1.15×. The pendulum ablation attributes it to DMD: without DMD, at 500 trajectories, SEDC spends "
+        "1.20× the oracle's energy at the same target loss. The offline-RL baselines "
         "(BC, BPPO) stay at zero control's level with nearly no control (energy ≤ 1.5e-5); the joint-diffusion "
-        "ones end at or above it (1.3e-3, 9.7e-4) while spending 45-60× the oracle's energy; PID, "
-        "tuned over a grid of gains on 16 training tasks, ends further from the targets than zero control "
-        "(0.315): not looked into."
+        "ones end at or above it (1.3e-3, 9.7e-4) while spending 45-60× the oracle's energy. PID ends further "
+        "from the targets than zero control (0.315) because they are not set-points: they are states the "
+        "pendulum passes through as it falls from near upright (mean |θ_f| 4.4 rad, |θ̇_f| 3.4 rad/s), and a "
+        "regulator that pulls θ to θ_f and damps θ̇ fights the swing. Its tuning knows it: every gain it tried "
+        "did worse than no control on the training tasks (cost 0.18 against 7.5e-4), and it ended below the "
+        "grid's lowest ω, at Kp = 0.31 with no I or D, which still misses θ_f and θ̇_f about equally "
+        "(`python bench/pid_tuning.py`, outside this run). A grid that includes zero gain would return zero "
+        "control's 8.8e-4; not changed."
     )),
     "main-swing39": ("86ac81abc908", (
         "closed loop, SEDC beats every baseline by 300× (2.0e-9 against DecisionDiffuser's 6.0e-7). Open loop it "
@@ -532,18 +615,22 @@ READINGS: dict[str, tuple[str, str]] = {
         "and controls, stay near zero control's 0.115: their generated controls are not consistent with their "
         "states, the failure DSD removes (the ablation's w/o DSD row)."
     )),
-    "dmd-gamma": ("79f3e5581165", (
+    "dmd-gamma": ("86ac81abc908", (
         "the means are carried by one or two of the 50 tasks per cell (at γ = 4 one task of SEDC's has target loss "
         "2.0e-2 and makes the whole mean; at γ = 2 one of O1-only's, 2.0e-2), so the mean columns say little about "
         "which mode is better. The medians do: O1 + O2 is below O1 only at every γ (2.6e-8 against 6.0e-7, 3.8e-8 "
         "against 5.3e-8, 4.5e-8 against 5.6e-8), the paper's ordering, with the gap shrinking as γ grows, where the "
         "paper's widens. Both modes reach medians 100-1000× below the paper's means: these tasks and this budget "
         "(one GSF round) differ from the paper's. The few failed tasks were not looked into one by one.")),
-    "rank-deficient": ("79f3e5581165", (
-        "DSD reaches the analytic minimum energy to 0.5 % (0.195 against 0.194) at target loss 7e-6; joint "
-        "diffusion misses by 1e-2. The plant sees only u1 + u2: joint diffusion must generate the split too and "
-        "spends its capacity on a direction that changes nothing, while DSD's inverse model plus the least-norm "
-        "step (the null space of ∂y_(t+1)/∂u, found by probing) return the minimum-norm split u1 = u2.")),
+    "rank-deficient": ("86ac81abc908", (
+        "DSD reaches the target to 8.3e-6 (median 6.0e-6) at the analytic minimum energy (0.193 against 0.194: "
+        "0.5 % below it, the price of not reaching the target exactly); joint diffusion ends at 1.0e-2, −99.9 % "
+        "for DSD where the paper claims over −70 %. The plant sees only u1 + u2. DSD's controls come from the "
+        "inverse model plus the least-norm step (the null space of ∂y_(t+1)/∂u, found by probing), so they split "
+        "u1 = u2: their share in B's null space is 2.8e-8 (above). Joint diffusion generates the split as well, "
+        "and 52 % of its control's norm lies in the null space: of its energy 0.19, 27 % moves nothing, and the "
+        "part that acts (0.14, below the minimum needed) does not produce the states it generated beside it, "
+        "whose last one is the target (inpainted).")),
     "nonaffine": ("86ac81abc908", (
         "DSD's lower target loss (0.019 against joint diffusion's 0.28, −93 %; the paper −38 %) does not mean it "
         "controls the system: its 0.019 is zero control's (above), at energy 0.0013 against the oracle's 0.173. "
@@ -552,7 +639,7 @@ READINGS: dict[str, tuple[str, str]] = {
         "near zero. Joint diffusion, at this budget, generates controls that do not match its states and ends "
         "further away than doing nothing (energy 1.49). What would work is an inverse that picks one preimage "
         "(e.g. the least-norm solution of u1² − u2² = s); not built.")),
-    "linear-check": ("79f3e5581165", (
+    "linear-check": ("86ac81abc908", (
         "guidance plus the final descent solve the convex minimum-energy problem on every task from round 0 "
         "(J/J* = 1.0000), so GSF cannot lower the guided energy further; what it improves is the model itself: "
         "the unguided plans' J/J* falls 9.61 → 4.88 → 1.68 → 1.15 (−49 %, −66 %, −31 % per round) for SEDC "
@@ -593,16 +680,57 @@ def _load_record(path: Path, settings: dict[str, Any], version: str) -> dict[str
     return rec if rec.get("settings") == settings and rec.get("code_version") == version else None
 
 
+#: Minutes each unit took at code version 86ac81abc908 on a two-core laptop CPU (one torch
+#: thread each, two units at a time; the page's per-unit table). ``units_at_once > 1`` starts
+#: the longest first so that the last to finish is a short one; nothing else reads them.
+EXPECTED_MINUTES: dict[str, float] = {
+    "main-burgers": 46.8, "ablate-burgers": 43.4, "main-swing39": 38.0, "ablate-pendulum": 35.9, "main-kuramoto": 31.5,
+    "noise-burgers": 29.9, "main-pendulum": 26.5, "dmd-order": 22.7, "ablate-kuramoto": 19.7, "linear-check": 18.5,
+    "sweep": 16.6, "dmd-gamma": 16.8, "noise-kuramoto": 13.9, "nonaffine": 5.5, "rank-deficient": 5.4,
+}
+
+
+def _stderr(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _run_unit(unit: Unit, ctx: Context, settings: dict[str, Any], version: str) -> dict[str, Any]:
+    """Run ``unit``, store its record in ``ctx.out/units/`` and return it as stored."""
+    if ctx.progress:
+        ctx.progress(f"[report] {unit.name}")
+    start = time.perf_counter()
+    data = unit.run(ctx)
+    rec = {"unit": unit.name, "settings": settings, "code_version": version, "seconds": time.perf_counter() - start,
+           "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "data": data}
+    path = ctx.out / "units" / f"{unit.name}.json"
+    write_json(path, rec)
+    return json.loads(path.read_text())  # the page renders what was stored, resumed or not
+
+
+def _run_unit_worker(name: str, out: str, preset: str, seeds: list[int], n_tasks: int, jobs: int, threads: int,
+                     settings: dict[str, Any], version: str, verbose: bool) -> dict[str, Any]:
+    """`_run_unit` in a worker process of `report`'s ``units_at_once`` pool (units are closures:
+    the worker looks its unit up by name)."""
+    ctx = Context(Path(out), preset, seeds, n_tasks, jobs, threads, _stderr if verbose else None)
+    return _run_unit(select_units((name,))[0], ctx, settings, version)
+
+
 def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
            sections: tuple[str, ...] = SECTIONS, progress: Callable[[str], None] | None = print, jobs: int = 1,
-           threads: int = 1, resume: bool = False) -> Path:
+           threads: int = 1, resume: bool = False, units_at_once: int = 1) -> Path:
     """Run the units of ``sections`` into ``out`` and write the page; returns its path.
 
     Without ``resume`` the folder is emptied first (it must be empty or hold an earlier report:
     ``timings.json`` or ``units/``) and every unit runs. With ``resume`` a unit whose record
     in ``out/units/`` has the same settings and `code_version` is kept, the others run (see
     the module docstring). ``jobs`` worker processes of ``threads`` torch threads run each
-    comparison's methods."""
+    comparison's methods. ``units_at_once > 1`` runs that many units side by side, each in a
+    spawned process of its own (longest first, by `EXPECTED_MINUTES`); every unit's numbers
+    are those it has alone, as each runs from its own seeds. On a two-core machine
+    ``units_at_once=2, jobs=1, threads=1`` keeps both cores busy; ``jobs`` alone cannot (the
+    sweep and the noise study train one method per row)."""
+    if isinstance(units_at_once, bool) or not isinstance(units_at_once, int) or units_at_once < 1:
+        raise ValueError(f"units_at_once must be a positive int; got {units_at_once!r}")
     out = Path(out)
     units = select_units(tuple(sections))
     if out.exists() and any(out.iterdir()) and not resume:
@@ -614,29 +742,49 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
     ctx = Context(out, preset, list(seeds), n_tasks, jobs, threads, progress)
     version = code_version()
     records: dict[str, dict[str, Any]] = {}
+    pending: list[tuple[Unit, dict[str, Any]]] = []
     for unit in units:
         settings = {"preset": preset, "seeds": list(seeds), "n_tasks": ctx.tasks(unit.name), "budget": ctx.budget(unit.name)}
-        path = out / "units" / f"{unit.name}.json"
-        rec = _load_record(path, settings, version) if resume else None
+        rec = _load_record(out / "units" / f"{unit.name}.json", settings, version) if resume else None
         if rec is None:
+            pending.append((unit, settings))
+        else:
+            records[unit.name] = rec
             if progress:
-                progress(f"[report] {unit.name}")
-            start = time.perf_counter()
-            data = unit.run(ctx)
-            rec = {"unit": unit.name, "settings": settings, "code_version": version, "seconds": time.perf_counter() - start,
-                   "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "data": data}
-            write_json(path, rec)
-            rec = json.loads(path.read_text())  # the page renders what was stored, resumed or not
-        elif progress:
-            progress(f"[report] {unit.name}: kept ({rec['seconds'] / 60:.1f} min, finished {rec['finished']})")
-        records[unit.name] = rec
+                progress(f"[report] {unit.name}: kept ({rec['seconds'] / 60:.1f} min, finished {rec['finished']})")
+    if units_at_once > 1 and len(pending) > 1:
+        pending.sort(key=lambda p: -EXPECTED_MINUTES.get(p[0].name, 0.0))
+        with worker_pool(min(units_at_once, len(pending)), threads) as pool:
+            futures = [pool.submit(_run_unit_worker, u.name, str(out), preset, list(seeds), n_tasks, jobs, threads, st, version,
+                                   progress is not None) for u, st in pending]
+            for (u, _), fut in zip(pending, futures):
+                records[u.name] = fut.result()
+    else:
+        for u, st in pending:
+            records[u.name] = _run_unit(u, ctx, st, version)
     return write_page(out, units, records, preset, seeds, n_tasks, version)
+
+
+def _wall_clock(records: dict[str, dict[str, Any]]) -> tuple[float, int]:
+    """Seconds of wall clock in which at least one unit ran — the length of the union of the
+    intervals ``[finished − seconds, finished]``, pauses between sittings left out — and the
+    most units that ran at once."""
+    ends = [datetime.datetime.fromisoformat(r["finished"]).timestamp() for r in records.values()]
+    spans = sorted((b - r["seconds"], b) for r, b in zip(records.values(), ends))
+    total, end = 0.0, -np.inf
+    for a, b in spans:
+        if b > end:
+            total += b - max(a, end)
+            end = b
+    most = max((sum(a <= t < b for a, b in spans) for t, _ in spans), default=0)
+    return total, most
 
 
 def write_page(out: Path, units: list[Unit], records: dict[str, dict[str, Any]], preset: str, seeds: list[int],
                n_tasks: int, version: str) -> Path:
     """Assemble ``out/README.md`` and ``out/timings.json`` from the units' records."""
     total = sum(r["seconds"] for r in records.values())
+    wall, most = _wall_clock(records)
     by_section: dict[str, float] = {}
     for u in units:
         by_section[u.section] = by_section.get(u.section, 0.0) + records[u.name]["seconds"]
@@ -647,7 +795,9 @@ def write_page(out: Path, units: list[Unit], records: dict[str, dict[str, Any]],
         "# Reproduction report", "",
         f"Regenerated by `python -m comparisons report --preset {preset} --seeds {seed_arg} --tasks {n_tasks}{sel}` "
         f"(code version {version}; units finished {finished[0]} to {finished[-1]}). The units took {total / 60:.1f} min "
-        f"on this machine in all ({', '.join(f'{k} {v / 60:.1f} min' for k, v in by_section.items())}).",
+        f"on this machine in all ({', '.join(f'{k} {v / 60:.1f} min' for k, v in by_section.items())}), during "
+        f"{wall / 60:.1f} min of wall clock (the union of their run intervals; at most {most} at once: "
+        "`--units-at-once N` runs N side by side).",
         "Every number below comes from those runs; the paper's numbers are quoted beside ours. The systems follow this "
         "toolkit's cards, which fix details the paper leaves open, so absolute numbers need not match.", "",
         *([f"This page holds {len(units)} of the report's {len(UNITS)} units; not on it yet: "
@@ -675,7 +825,7 @@ def write_page(out: Path, units: list[Unit], records: dict[str, dict[str, Any]],
         body.append(_mpc_table(summaries))
     page = out / "README.md"
     write_text(page, "\n".join(body))
-    write_json(out / "timings.json", {"total_seconds": total, "sections": by_section,
+    write_json(out / "timings.json", {"total_seconds": total, "wall_clock_seconds": wall, "sections": by_section,
                                       "units": {u.name: records[u.name]["seconds"] for u in units},
                                       "preset": preset, "seeds": list(seeds), "n_tasks": n_tasks, "code_version": version})
     return page

@@ -138,7 +138,9 @@ def test_linear_check_refuses_nonlinear_system(capsys) -> None:
 
 def test_report_sections_on_smoke(tmp_path) -> None:
     out = tmp_path / "results"
-    _run(["report", "--preset", "smoke", "--tasks", "2", "--sections", "rank-deficient,linear-check", "--out", str(out)])
+    # two units side by side, each in a process of its own
+    _run(["report", "--preset", "smoke", "--tasks", "2", "--sections", "rank-deficient,linear-check", "--out", str(out),
+          "--units-at-once", "2"])
     page = (out / "README.md").read_text()
     assert "DSD against joint diffusion" in page and "over 70 %" in page
     assert "linear-check on oscillator" in page
@@ -146,6 +148,7 @@ def test_report_sections_on_smoke(tmp_path) -> None:
     timings = json.loads((out / "timings.json").read_text())
     assert timings["preset"] == "smoke" and set(timings["units"]) == {"rank-deficient", "linear-check"}
     assert abs(timings["total_seconds"] - sum(timings["units"].values())) < 1e-9
+    assert max(timings["units"].values()) - 2 <= timings["wall_clock_seconds"] <= timings["total_seconds"] + 2
     # --resume keeps finished units of the same settings and code, reruns the others
     record = json.loads((out / "units" / "rank-deficient.json").read_text())
     _run(["report", "--preset", "smoke", "--tasks", "2", "--sections", "rank-deficient,linear-check", "--out", str(out), "--resume"])
@@ -157,6 +160,9 @@ def test_report_sections_on_smoke(tmp_path) -> None:
     # regenerates from scratch; refuses to clear a folder that holds no earlier report
     _run(["report", "--preset", "smoke", "--tasks", "2", "--sections", "rank-deficient", "--out", str(out)])
     assert not (out / "linear-check").exists() and not (out / "units" / "linear-check.json").exists()
+    alone = json.loads((out / "units" / "rank-deficient.json").read_text())
+    scores = lambda rec: {m: (v["target_loss"], v["energy"]) for m, v in rec["data"]["summary"]["methods"].items()}  # noqa: E731
+    assert scores(alone) == scores(record)  # a unit run beside another has the numbers it has alone
     other = tmp_path / "other"
     other.mkdir()
     (other / "keep.txt").write_text("x")
@@ -193,6 +199,20 @@ def test_report_findings_helpers(tmp_path, monkeypatch) -> None:
     table = {"rows": {"a": {"methods": {"sedc": {}, "pid": {}}}}}
     assert "| a | 2 | — |" in rep._grid_medians(table, tmp_path)
     assert "| a | 1 of 3 | 1 | 51 | 51 |" in rep._order_findings(table, tmp_path)
+    # the null-space share: u1 = u2 has none of B = [[0, 0], [1, 1]]'s null space, u1 = -u2 all of it
+    B = np.array([[0.0, 0.0], [1.0, 1.0]])
+    np.savez(tmp_path / "a" / "controls" / "even.npz", u=np.ones((2, 3, 2)))
+    np.savez(tmp_path / "a" / "controls" / "odd.npz", u=np.stack([np.ones((2, 3)), -np.ones((2, 3))], axis=-1))
+    line = rep._null_share(tmp_path / "a", ["even", "odd", "absent"], B)
+    assert "even 0," in line and "odd 1." in line and "absent" not in line
+    assert rep._null_share(tmp_path / "a", ["even"], np.eye(2)) == ""  # full column rank: nothing to say
+    # wall clock: the union of the units' run intervals, pauses left out; the most at once
+    recs = {"a": {"finished": "2026-01-01T00:10:00+00:00", "seconds": 600.0},
+            "b": {"finished": "2026-01-01T00:15:00+00:00", "seconds": 600.0},
+            "c": {"finished": "2026-01-01T02:00:00+00:00", "seconds": 60.0}}
+    assert rep._wall_clock(recs) == (pytest.approx(960.0), 2)
+    with pytest.raises(ValueError, match="units_at_once must be a positive int"):
+        rep.report(tmp_path / "r", preset="smoke", sections=("rank-deficient",), units_at_once=0)
     # a reading written for another code version says so
     monkeypatch.setitem(rep.READINGS, "sweep", ("aaaaaaaaaaaa", "text"))
     assert "may no longer fit" in rep._reading("sweep", "bbbbbbbbbbbb")
