@@ -533,12 +533,13 @@ READINGS: dict[str, tuple[str, str]] = {
         "energy (0.78 against 1.71). σ = 0.1 on both y_t and y_(t+1) is as large as what one step of the "
         "data's controls changes (dt·std(u) = 0.1·√2 per phase, from the card), so the inverse model, which "
         "reads u_t off that change, sees a signal-to-noise ratio near one and, as any regression on noisy "
-        "inputs, shrinks its gain towards zero: smaller controls, not cheaper plans (the same drop of energy "
-        "as on burgers, which keeps more of its signal at σ = 0.1; not measured one component at a time)."
+        "inputs, shrinks its gain towards zero: smaller controls, not cheaper plans (not measured one component "
+        "at a time). Burgers' energy falls by as much at σ = 0.1 (−47 % against −55 % here) at a far smaller "
+        "cost in target loss; why the two differ is not measured."
     )),
     "noise-burgers": ("86ac81abc908", (
         "noise on the training states up to σ = 0.01 costs little (mean 4.2e-3 → 4.6e-3, median 8.5e-4 → "
-        "1.4e-3), σ = 0.1 costs 3.5× in the mean and 11× in the median (the paper: 7.1× from σ = 0 to 0.1). "
+        "1.4e-3), σ = 0.1 costs 3.5× in the mean and 11.5× in the median (the paper: 7.1× from σ = 0 to 0.1). "
         "The energy falls as the noise grows (0.62 → 0.33 at σ = 0.1): the plans do not get cheaper, the "
         "controls get smaller, as a regression whose inputs (here the noisy states the inverse model reads "
         "the control from) carry noise shrinks its gain towards zero; that is the textbook effect, not "
@@ -547,9 +548,9 @@ READINGS: dict[str, tuple[str, str]] = {
     )),
     "ablate-burgers": ("86ac81abc908", (
         "DSD is what makes SEDC work on burgers too: without it the plans end 50× further from the target (0.16 "
-        "and 0.47, medians 0.06) at 25-40× the energy. DMD, at this budget (600 diffusion steps), hurts: w/o DMD "
+        "and 0.47, medians 0.06) at 19-26× the energy. DMD, at this budget (600 diffusion steps), hurts: w/o DMD "
         "is better at both sizes (2.1e-3 against 2.9e-3 at 10 %, 1.2e-3 against 9.3e-3 at 100 %; medians 5.3e-4 "
-        "against 1.0e-3 and 6.5e-4 against 1.6e-3), and at 100 % DMD doubles the energy (+119 %, 1.33 against "
+        "against 1.0e-3 and 6.5e-4 against 1.6e-3), and at 100 % DMD more than doubles the energy (+119 %, 1.33 against "
         "0.61; the main table's oracle spends 0.22). The paper has DMD 2.2-2.3× better. The same holds on the "
         "pendulum at 600 steps (DMD +61-128 % energy, same target loss), while on kuramoto at 1000 steps DMD "
         "helps (3.3× at 100 %, its ablation): DMD's two U-Nets and their product with y_c have more to learn than "
@@ -557,7 +558,7 @@ READINGS: dict[str, tuple[str, str]] = {
         "100 % (identical figures: its fine-tuning did not improve the validation loss). More data makes full "
         "SEDC worse here (9.3e-3 against 2.9e-3; medians 1.6e-3 against 1.0e-3) but not w/o DMD (1.2e-3 "
         "against 2.1e-3): the same 600 steps see each trajectory a tenth as often (whether that is why is not "
-        "measured). Every figure is 5-94× above the paper's: the short budget, and this toolkit's Burgers card, "
+        "measured). The variants with DSD are 5-94× above the paper's: the short budget, and this toolkit's Burgers card, "
         "which fixes details the paper leaves open."
     )),
     "ablate-pendulum": ("86ac81abc908", (
@@ -565,7 +566,7 @@ READINGS: dict[str, tuple[str, str]] = {
         "1.1e-3 to 1.4e-3, zero control's level (8.8e-4, main table), 2.5-3×10^4 times above full SEDC. The "
         "three variants with DSD reach the same target loss to two digits (means 4.6e-8, medians 1.05e-8), as "
         "does DecisionDiffuser in the main table (also a state plan plus an inverse model): the target loss is "
-        "set by the inverse model's open-loop error, which closed-loop execution removes (2.6e-9, main table), "
+        "set by what they share, the inverse model's open-loop error, which closed-loop execution removes (2.6e-9, main table), "
         "not by the state plan, so DMD and GSF cannot show in it (the paper has them 1.8-3.2× better). What they "
         "change is the energy, and at this budget (600 steps, one GSF round of 50 plans) for the worse: DMD "
         "raises it by 61 % at 10 % of the data and 128 % at 100 % (full SEDC 1.93× and 3.72× the main table's "
