@@ -21,7 +21,7 @@ runs. The page's time is the sum of the units' own seconds.
 **Budget.** The main comparison runs the methods of the paper's main table, the NMPC and the
 oracle (`MAIN_METHODS`); SEDC's variants appear in the ablation. `TASKS` may give a unit
 fewer tasks than the preset's (the burgers oracle takes minutes per task), and `BUDGETS` may
-shorten its diffusion methods' training (`REDUCED`); the page names each unit's tasks and
+shorten its diffusion methods' training (`REDUCED`, `LEAN`); the page names each unit's tasks and
 budget, and its command reproduces them (``--budget FIELD=VALUE``).
 """
 
