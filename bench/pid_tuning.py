@@ -65,15 +65,13 @@ def main() -> None:
     y0, yf = s.tasks(args.tasks, seed=args.seed)
     plan = pid.plan(y0, yf)
     ev = evaluate(s, y0, yf, plan.u)
-    zero = np.zeros((args.tasks, s.horizon, s.control_dim))
-    ev0 = evaluate(s, y0, yf, zero)
-    Y0 = np.asarray(s.simulate(y0, zero))
+    ev0 = evaluate(s, y0, yf, np.zeros((args.tasks, s.horizon, s.control_dim)))
     print(f"test tasks ({args.tasks}): target loss PID {ev['target_loss'].mean():.3g} at energy {ev['energy'].mean():.3g}; "
           f"zero control {ev0['target_loss'].mean():.3g}")
     width = min(s.state_dim, 8)
     print("per component (first " + str(width) + "):")
-    print("  PID share      " + " ".join(f"{v:9.3g}" for v in shares(plan.y_pred[:, -1], yf)[:width]))
-    print("  zero share     " + " ".join(f"{v:9.3g}" for v in shares(Y0[:, -1], yf)[:width]))
+    print("  PID share      " + " ".join(f"{v:9.3g}" for v in shares(ev["y"][:, -1], yf)[:width]))
+    print("  zero share     " + " ".join(f"{v:9.3g}" for v in shares(ev0["y"][:, -1], yf)[:width]))
     print("  mean |yf|      " + " ".join(f"{v:9.3g}" for v in np.abs(yf).mean(axis=0)[:width]))
 
 

@@ -20,7 +20,7 @@ import dynamics
 from . import experiments
 from . import methods as registry
 from .harness import compare, markdown_table
-from .report import SECTIONS, report
+from .report import SECTIONS, report, stderr_progress
 
 PRESETS = ("smoke", "cpu", "paper")
 
@@ -163,7 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _progress(args: argparse.Namespace) -> Any:
-    return None if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    return None if args.quiet else stderr_progress
 
 
 def _tasks(system: dynamics.ControlSystem, args: argparse.Namespace, seed: int) -> tuple[np.ndarray, np.ndarray]:

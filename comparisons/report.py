@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+import scipy.linalg
 
 import dynamics
 from dynamics.metrics import evaluate
@@ -154,15 +155,17 @@ def _ratio(ours: float | None, theirs: float | None) -> str:
     return f"{ours / theirs:.2g}×"
 
 
-def _scores(folder: Path, methods: list[str]) -> dict[str, dict[str, np.ndarray]]:
-    """Per method of ``methods`` that left ``folder/controls/<method>.npz``: its per-task
-    ``target_loss``, ``energy`` (B,) and the tasks ``y0``, ``yf`` (B, N) (first seed)."""
+def _scores(folder: Path, methods: list[str], keys: tuple[str, ...] = ("target_loss", "energy", "y0", "yf")
+            ) -> dict[str, dict[str, np.ndarray]]:
+    """Per method of ``methods`` that left ``folder/controls/<method>.npz``: the arrays
+    ``keys`` of it (first seed) — by default its per-task ``target_loss``, ``energy`` (B,) and
+    the tasks ``y0``, ``yf`` (B, N); ``"u"`` gives the applied controls (B, T, M)."""
     out: dict[str, dict[str, np.ndarray]] = {}
     for m in methods:
         f = folder / "controls" / f"{m}.npz"
         if f.exists():
             with np.load(f) as z:
-                out[m] = {k: z[k] for k in ("target_loss", "energy", "y0", "yf") if k in z.files}
+                out[m] = {k: z[k] for k in keys if k in z.files}
     return out
 
 
@@ -192,19 +195,11 @@ def _null_share(folder: Path, methods: list[str], B: np.ndarray) -> str:
     space of the input matrix ``B`` (N, M), ``‖P u‖ / ‖u‖`` over all tasks and steps with
     ``P`` the projector onto null(B) — the part of the control that moves nothing (0 for the
     least-norm control). Empty when ``B`` has full column rank."""
-    _, sv, vt = np.linalg.svd(B)
-    rank = int((sv > 1e-12 * sv.max()).sum())
-    if rank == B.shape[1]:
+    V = scipy.linalg.null_space(B)  # (M, M - rank): an orthonormal basis of null(B)
+    if V.shape[1] == 0:
         return ""
-    V = vt[rank:].T  # (M, M - rank): an orthonormal basis of null(B)
-    parts = []
-    for m in methods:
-        f = folder / "controls" / f"{m}.npz"
-        if f.exists():
-            with np.load(f) as z:
-                u = z["u"]
-            norm = np.sqrt((u**2).sum())
-            parts.append(f"{m} {np.sqrt(((u @ V) ** 2).sum()) / norm:.2g}" if norm else f"{m} —")
+    parts = [f"{m} {np.linalg.norm(a['u'] @ V) / np.linalg.norm(a['u']):.2g}" if np.any(a["u"]) else f"{m} —"
+             for m, a in _scores(folder, methods, ("u",)).items()]
     return ("Share of the controls that lies in the null space of B, ‖P u‖ / ‖u‖ over all tasks and steps (0 for the "
             "minimum-norm split): " + ", ".join(parts) + ".\n\n") if parts else ""
 
@@ -374,7 +369,7 @@ def _dsd_unit(section: str, name: str) -> Unit:
 
     def findings(data: dict[str, Any], folder: Path) -> str:
         ms = data["summary"]["methods"]
-        system = dynamics.make(data["system"])
+        system = dynamics.make(data["summary"]["system"], **data["summary"].get("params", {}))
         null = _null_share(folder, list(ms), np.asarray(system.B)) if isinstance(system, dynamics.LinearSystem) else ""
         return _zero_line(data["summary"]) + null + _medians(folder, list(ms))
 
@@ -550,24 +545,25 @@ READINGS: dict[str, tuple[str, str]] = {
         "DSD is what makes SEDC work on burgers too: without it the plans end 50× further from the target (0.16 "
         "and 0.47, medians 0.06) at 19-26× the energy. DMD, at this budget (600 diffusion steps), hurts: w/o DMD "
         "is better at both sizes (2.1e-3 against 2.9e-3 at 10 %, 1.2e-3 against 9.3e-3 at 100 %; medians 5.3e-4 "
-        "against 1.0e-3 and 6.5e-4 against 1.6e-3), and at 100 % DMD more than doubles the energy (+119 %, 1.33 against "
-        "0.61; the main table's oracle spends 0.22). The paper has DMD 2.2-2.3× better. The same holds on the "
+        "against 1.0e-3 and 6.5e-4 against 1.6e-3), and at 100 % DMD more than doubles the energy (+119 %, "
+        "1.33 against 0.61; the main table's oracle spends 0.22). The paper has DMD 2.2-2.3× better. The same holds on the "
         "pendulum at 600 steps (DMD +61-128 % energy, same target loss), while on kuramoto at 1000 steps DMD "
         "helps (3.3× at 100 %, its ablation): DMD's two U-Nets and their product with y_c have more to learn than "
-        "one U-Net, and 600 steps may be too few for them (a guess: no unit runs one system at two budgets). GSF's one round of 50 plans helps at 10 % (1.8×, energy +0.4 %) and changes nothing at "
+        "one U-Net, and 600 steps may be too few for them (a guess: no unit runs one system at two budgets). "
+        "GSF's one round of 50 plans helps at 10 % (1.8×, energy +0.4 %) and changes nothing at "
         "100 % (identical figures: its fine-tuning did not improve the validation loss). More data makes full "
         "SEDC worse here (9.3e-3 against 2.9e-3; medians 1.6e-3 against 1.0e-3) but not w/o DMD (1.2e-3 "
         "against 2.1e-3): the same 600 steps see each trajectory a tenth as often (whether that is why is not "
-        "measured). The variants with DSD are 5-94× above the paper's: the short budget, and this toolkit's Burgers card, "
-        "which fixes details the paper leaves open."
+        "measured). The variants with DSD are 5-94× above the paper's: the short budget, and this toolkit's "
+        "Burgers card, which fixes details the paper leaves open."
     )),
     "ablate-pendulum": ("86ac81abc908", (
         "on the pendulum only DSD changes the target loss: without it (joint diffusion) the plans end at "
         "1.1e-3 to 1.4e-3, zero control's level (8.8e-4, main table), 2.5-3×10^4 times above full SEDC. The "
         "three variants with DSD reach the same target loss to two digits (means 4.6e-8, medians 1.05e-8), as "
         "does DecisionDiffuser in the main table (also a state plan plus an inverse model): the target loss is "
-        "set by what they share, the inverse model's open-loop error, which closed-loop execution removes (2.6e-9, main table), "
-        "not by the state plan, so DMD and GSF cannot show in it (the paper has them 1.8-3.2× better). What they "
+        "set by what they share, the inverse model's open-loop error, which closed-loop execution removes "
+        "(2.6e-9, main table), not by the state plan, so DMD and GSF cannot show in it (the paper has them 1.8-3.2× better). What they "
         "change is the energy, and at this budget (600 steps, one GSF round of 50 plans) for the worse: DMD "
         "raises it by 61 % at 10 % of the data and 128 % at 100 % (full SEDC 1.93× and 3.72× the main table's "
         "oracle energy 0.0015, w/o DMD 1.20× and 1.63×), GSF by 0 % and 23 % (the paper: a 13-38 % cut). "
@@ -691,7 +687,8 @@ EXPECTED_MINUTES: dict[str, float] = {
 }
 
 
-def _stderr(msg: str) -> None:
+def stderr_progress(msg: str) -> None:
+    """A progress sink that prints ``msg`` to stderr (the command line's, and a unit worker's)."""
     print(msg, file=sys.stderr, flush=True)
 
 
@@ -712,7 +709,7 @@ def _run_unit_worker(name: str, out: str, preset: str, seeds: list[int], n_tasks
                      settings: dict[str, Any], version: str, verbose: bool) -> dict[str, Any]:
     """`_run_unit` in a worker process of `report`'s ``units_at_once`` pool (units are closures:
     the worker looks its unit up by name)."""
-    ctx = Context(Path(out), preset, seeds, n_tasks, jobs, threads, _stderr if verbose else None)
+    ctx = Context(Path(out), preset, seeds, n_tasks, jobs, threads, stderr_progress if verbose else None)
     return _run_unit(select_units((name,))[0], ctx, settings, version)
 
 
