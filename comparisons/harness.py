@@ -96,7 +96,11 @@ def run_method(
     ``training_key()`` and ``adopt(other)`` (SEDC's variants that differ only in planning,
     e.g. ``sedc`` and ``sedc-cl``) takes the weights of an earlier method with the same key
     instead of training again; its ``train_seconds`` are that training's, and
-    ``info["shared_training"]`` names the method that trained. ``budget`` goes to
+    ``info["shared_training"]`` names the method that trained. A model with GSF rounds also
+    leaves its round-0 state there (`sedc.SEDC.initial_copy`, under its
+    ``initial_training_key``), so a later ``sedc-no-gsf`` takes ``sedc``'s weights from before
+    GSF (the same weights it would train: the rounds come after the initial training and draw
+    from their own generators), with the seconds up to round 0. ``budget`` goes to
     `methods.build` (diffusion methods' config fields)."""
     B, T, M = y0.shape[0], system.horizon, system.control_dim
     shared = None
@@ -108,7 +112,16 @@ def run_method(
             ctrl.adopt(donor)
         else:
             start = time.perf_counter()
-            ctrl.fit(data)
+            if key is not None and getattr(getattr(ctrl, "config", None), "gsf_rounds", 0) > 0 and hasattr(ctrl, "initial_copy"):
+                before = ctrl.initial_training_key()
+
+                def keep_round0(r: int, model: Any) -> None:
+                    if r == 0 and before not in trained:
+                        trained[before] = (model.initial_copy(), time.perf_counter() - start, f"{name} before its GSF rounds")
+
+                ctrl.fit(data, on_round=keep_round0)
+            else:
+                ctrl.fit(data)
             train_seconds = time.perf_counter() - start
             if key is not None:
                 trained[key] = (ctrl, train_seconds, name)
@@ -213,7 +226,7 @@ def markdown_table(summary: dict[str, dict[str, Any]], title: str = "") -> str:
     shared = {n: s["shared_training"] for n, s in summary.items() if s.get("shared_training")}
     if shared:
         lines += ["", "\\* trained once and shared: " + "; ".join(f"{n} uses the weights of {d}" for n, d in shared.items())
-                  + " (the two differ only in how they plan)."]
+                  + " (the two differ only in how they plan, or the second stops before GSF)."]
     return "\n".join(lines) + "\n"
 
 
@@ -308,15 +321,17 @@ def compare(
 
 def _groups(system: dynamics.ControlSystem, names: list[str], preset: str, seed: int,
             budget: dict[str, Any] | None = None) -> list[list[str]]:
-    """Methods grouped by shared training (`run_method`'s ``training_key``), in first-seen order."""
+    """Methods grouped by shared training (`run_method`'s ``training_key``, and a model's
+    ``initial_training_key`` for a later method without GSF), in first-seen order."""
     keyed: dict[str, list[str]] = {}
     groups: list[list[str]] = []
     for name in names:
         try:
             ctrl = registry.build(name, system, preset, seed, budget)
             key = ctrl.training_key() if hasattr(ctrl, "training_key") else None
+            before = ctrl.initial_training_key() if key is not None and hasattr(ctrl, "initial_training_key") else None
         except Exception:  # the failure is reported when the method runs
-            key = None
+            key = before = None
         if key is None:
             groups.append([name])
         elif key in keyed:
@@ -324,6 +339,8 @@ def _groups(system: dynamics.ControlSystem, names: list[str], preset: str, seed:
         else:
             keyed[key] = [name]
             groups.append(keyed[key])
+            if before is not None and before != key:
+                keyed.setdefault(before, keyed[key])
     return groups
 
 

@@ -58,12 +58,23 @@ NOISE_SYSTEMS = ("kuramoto", "burgers")
 MAIN_METHODS = ("pid", "bppo", "bc", "decision-diffuser", "rdm", "diffphycon", "adaptdiffuser", "sedc", "sedc-cl", "nmpc", "oracle")
 #: Tasks per unit where a preset's default (`experiments.TASKS`) would not fit the report's budget
 #: (the burgers oracle takes ~2.5 min per task on one core).
-TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 6}}
+#: The LEAN ablations and noise study plan every model on 20 tasks (planning a burgers model
+#: takes ~2.2 s per task on one core, ten models a unit).
+TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 6, "ablate-burgers": 20, "noise-burgers": 20, "ablate-pendulum": 20}}
+#: Main-table methods a preset leaves out of a unit: on the 39-bus grid the true-model NMPC
+#: takes 15.5 min for 50 tasks on one core (IPOPT re-solves the shrinking-horizon problem at
+#: every step), the longest single method of the report, and the paper's MPC table has no swing
+#: column; `python -m comparisons compare --system swing39 --methods nmpc` runs it.
+LEFT_OUT: dict[str, dict[str, tuple[str, ...]]] = {"cpu": {"main-swing39": ("nmpc",)}}
 #: Shorter training for the diffusion methods (`sedc.from_name`'s ``budget``: it replaces the
 #: preset's fields except where a method fixes them), so that the report fits a two-core machine.
 #: At preset cpu one SEDC model with GSF takes 11 min (kuramoto), 49 min (pendulum) and 61 min
 #: (burgers) on one core (`python bench/sedc.py`); the main table trains seven learned methods
-#: and the ablation eight models per system. Only the kuramoto main table keeps the full preset.
+#: and the ablation seven models per system (``sedc-no-gsf`` takes ``sedc``'s weights from
+#: before GSF). Every unit runs on one of these budgets: the kuramoto main table on
+#: ``REDUCED`` like every other kuramoto table (its SEDC is then the same model as the noise
+#: study's σ = 0 and DMD γ's γ = 1), and linear-check on ``LINEAR`` (``REDUCED``'s steps,
+#: with the preset's three GSF rounds that its round-by-round table is about).
 #: ``REDUCED`` (kuramoto, swing39, the oscillators, rank_deficient and nonaffine_mimo): 1000 diffusion and 1200 inverse steps,
 #: one GSF round of 100 plans and at most 200 fine-tuning steps, instead of 2500, 3000, three
 #: rounds of 300 and 400. ``LEAN`` (pendulum and burgers, whose horizon of 128 steps and
@@ -71,10 +82,12 @@ TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 6}}
 #: and 100 fine-tuning steps.
 REDUCED: dict[str, Any] = {"train_steps": 1000, "inverse_steps": 1200, "gsf_rounds": 1, "gsf_samples": 100, "gsf_max_steps": 200}
 LEAN: dict[str, Any] = {"train_steps": 600, "inverse_steps": 800, "gsf_rounds": 1, "gsf_samples": 50, "gsf_max_steps": 100}
+LINEAR: dict[str, Any] = {"train_steps": 1000, "inverse_steps": 1200, "gsf_samples": 100, "gsf_max_steps": 200}
 BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
     "cpu": {
-        **{u: REDUCED for u in ("main-swing39", "sweep", "dmd-gamma", "dmd-order", "ablate-kuramoto", "noise-kuramoto",
-                               "rank-deficient", "nonaffine")},
+        **{u: REDUCED for u in ("main-kuramoto", "main-swing39", "sweep", "dmd-gamma", "dmd-order", "ablate-kuramoto",
+                               "noise-kuramoto", "rank-deficient", "nonaffine")},
+        "linear-check": LINEAR,
         **{u: LEAN for u in ("main-pendulum", "main-burgers", "ablate-pendulum", "ablate-burgers", "noise-burgers")},
     },
 }
@@ -224,7 +237,8 @@ def _main_unit(name: str) -> Unit:
     def run(ctx: Context) -> dict[str, Any]:
         system = dynamics.make(name)
         applicable = registry.resolve("all", system)
-        methods = [m for m in MAIN_METHODS if m in applicable]
+        skip = LEFT_OUT.get(ctx.preset, {}).get(unit, ())
+        methods = [m for m in MAIN_METHODS if m in applicable and m not in skip]
         n = ctx.tasks(unit)
         y0, yf = system.tasks(n, seed=ctx.seeds[0])
         size = experiments.default_train_size(system, ctx.preset)
@@ -677,13 +691,15 @@ def _load_record(path: Path, settings: dict[str, Any], version: str) -> dict[str
     return rec if rec.get("settings") == settings and rec.get("code_version") == version else None
 
 
-#: Minutes each unit took at code version 86ac81abc908 on a two-core laptop CPU (one torch
-#: thread each, two units at a time; the page's per-unit table). ``units_at_once > 1`` starts
-#: the longest first so that the last to finish is a short one; nothing else reads them.
+#: Minutes each unit is expected to take on a two-core laptop CPU (one torch thread each, two
+#: units at a time): measured at code version 86ac81abc908, less what the present budgets
+#: (`TASKS`, `LEFT_OUT`, `BUDGETS`) and ``sedc-no-gsf``'s shared weights remove from each.
+#: ``units_at_once > 1`` starts the longest first so that the last to finish is a short one;
+#: nothing else reads them.
 EXPECTED_MINUTES: dict[str, float] = {
-    "main-burgers": 46.8, "ablate-burgers": 43.4, "main-swing39": 38.0, "ablate-pendulum": 35.9, "main-kuramoto": 31.5,
-    "noise-burgers": 29.9, "main-pendulum": 26.5, "dmd-order": 22.7, "ablate-kuramoto": 19.7, "linear-check": 18.5,
-    "sweep": 16.6, "dmd-gamma": 16.8, "noise-kuramoto": 13.9, "nonaffine": 5.5, "rank-deficient": 5.4,
+    "main-burgers": 46.8, "ablate-burgers": 29.7, "main-pendulum": 26.5, "ablate-pendulum": 25.6, "noise-burgers": 25.5,
+    "dmd-order": 22.7, "main-swing39": 22.5, "dmd-gamma": 16.8, "sweep": 16.6, "ablate-kuramoto": 15.3,
+    "noise-kuramoto": 13.9, "main-kuramoto": 13.5, "linear-check": 8.0, "nonaffine": 5.5, "rank-deficient": 5.4,
 }
 
 

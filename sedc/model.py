@@ -32,6 +32,8 @@ guided (lower-energy) distribution, which is the point of GSF.
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import json
 import os
 import time
@@ -383,6 +385,7 @@ class SEDC:
             "data_energy": float(self.stats["data_energy"][0]), "train_size": len(train), "val_size": len(val),
         }
         self.fitted = True
+        self.pool = train
         if on_round is not None:
             on_round(0, self)
         self._gsf(train, val, gen, on_round)
@@ -785,6 +788,34 @@ class SEDC:
         cfg = {k: v for k, v in self.config.to_json().items() if k not in self.PLANNING_FIELDS}
         return to_json_text({"system": self.system.name, "params": self.system.params, "preset": self.preset,
                              "seed": self.seed, "config": cfg})
+
+    def initial_training_key(self) -> str:
+        """The `training_key` of what `fit` holds after its initial training (round 0, before
+        any GSF round): this model's key with ``gsf_rounds = 0``. The GSF rounds come last and
+        draw from their own generators, so a model with ``gsf_rounds = 0`` (``sedc-no-gsf``)
+        trained on the same data holds exactly the round-0 weights of one with GSF (``sedc``);
+        the harness takes them from `initial_copy` instead of training twice."""
+        cfg = self.config
+        try:
+            self.config = dataclasses.replace(cfg, gsf_rounds=0)
+            return self.training_key()
+        finally:
+            self.config = cfg
+
+    def initial_copy(self) -> "SEDC":
+        """A copy of this model as it is now, relabelled ``gsf_rounds = 0`` (its key becomes
+        `initial_training_key`): called from ``fit``'s ``on_round(0, model)``, it is the model
+        that ``fit`` with ``gsf_rounds = 0`` returns. Weights, statistics and history are
+        copied; the training pool and the system are shared, not copied."""
+        if not self.fitted:
+            raise ValueError("initial_copy needs a fitted SEDC model (call it from fit's on_round(0, model))")
+        memo = {id(self.system): self.system}
+        if getattr(self, "pool", None) is not None:
+            memo[id(self.pool)] = self.pool
+        twin = copy.deepcopy(self, memo)
+        twin.config = dataclasses.replace(self.config, gsf_rounds=0)
+        twin.history["fit_seconds"] = self.history["train"]["seconds"]
+        return twin
 
     def adopt(self, other: "SEDC") -> "SEDC":
         """Take the trained weights, statistics and history of ``other``, a fitted model with

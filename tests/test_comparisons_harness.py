@@ -10,6 +10,7 @@ import pytest
 from PIL import Image
 
 import dynamics
+from sedc import SEDC
 from comparisons import cli, harness
 from comparisons import methods as registry
 
@@ -161,3 +162,27 @@ def test_parallel_jobs_give_the_results_of_one_process(stand_ins) -> None:
     assert two.summary["methods"]["sedc-cl"]["shared_training"] == "sedc"
     with pytest.raises(ValueError, match="jobs must be a positive int"):
         harness.compare(system, names, 40, y0, yf, preset="smoke", progress=None, jobs=0)
+
+
+def test_no_gsf_takes_sedc_weights_from_before_gsf() -> None:
+    """``sedc-no-gsf`` after ``sedc`` takes the round-0 weights of ``sedc`` instead of training:
+    its controls equal those of ``sedc-no-gsf`` trained alone, bit for bit, in one process and
+    with ``jobs=2`` (where the two land in one worker); ``sedc`` itself is unchanged and its GSF
+    round does change its weights here (40 fine-tuning steps; else the check could not fail)."""
+    budget = {"gsf_max_steps": 40, "gsf_patience": 5}
+    system = dynamics.make("rank_deficient")
+    y0, yf = system.tasks(3, seed=0)
+    alone = harness.compare(system, ["sedc-no-gsf"], 40, y0, yf, preset="smoke", progress=None, budget=budget)
+    full = harness.compare(system, ["sedc"], 40, y0, yf, preset="smoke", progress=None, budget=budget)
+    for jobs in (1, 2):
+        both = harness.compare(system, ["sedc", "sedc-no-gsf"], 40, y0, yf, preset="smoke", progress=None, jobs=jobs, budget=budget)
+        shared = both.results["sedc-no-gsf"][0]
+        assert shared.ok and shared.info["shared_training"] == "sedc before its GSF rounds"
+        np.testing.assert_array_equal(shared.u, alone.results["sedc-no-gsf"][0].u)
+        np.testing.assert_array_equal(shared.target_loss, alone.results["sedc-no-gsf"][0].target_loss)
+        np.testing.assert_array_equal(both.results["sedc"][0].u, full.results["sedc"][0].u)
+        assert shared.train_seconds < both.results["sedc"][0].train_seconds
+    assert not np.array_equal(full.results["sedc"][0].u, alone.results["sedc-no-gsf"][0].u)
+    assert both.summary["methods"]["sedc-no-gsf"]["shared_training"] == "sedc before its GSF rounds"
+    with pytest.raises(ValueError, match="initial_copy needs a fitted SEDC model"):
+        SEDC(system, preset="smoke").initial_copy()
