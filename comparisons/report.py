@@ -19,10 +19,12 @@ sittings without mixing code versions; without it the folder is emptied and ever
 runs. The page's time is the sum of the units' own seconds.
 
 **Budget.** The main comparison runs the methods of the paper's main table, the NMPC and the
-oracle (`MAIN_METHODS`); SEDC's variants appear in the ablation. `TASKS` may give a unit
-fewer tasks than the preset's (the burgers oracle takes minutes per task), and `BUDGETS` may
-shorten its diffusion methods' training (`REDUCED`, `LEAN`); the page names each unit's tasks and
-budget, and its command reproduces them (``--budget FIELD=VALUE``).
+oracle (`MAIN_METHODS`; `LEFT_OUT` drops the NMPC from swing39's at preset cpu); SEDC's
+variants appear in the ablation. `TASKS` may give a unit fewer tasks than the preset's (the
+burgers oracle takes minutes per task), and `BUDGETS` shortens its diffusion methods' training
+(`REDUCED`, `LEAN`, `LINEAR`); the page names each unit's tasks and budget, and its command
+reproduces them (``--budget FIELD=VALUE``). At preset cpu these are sized so that the whole
+report takes under three hours on a two-core laptop CPU with ``--units-at-once 2``.
 """
 
 from __future__ import annotations
@@ -507,23 +509,22 @@ def _mpc_table(summaries: dict[str, Any]) -> str:
 #: warning that the numbers above may no longer fit it.
 READINGS: dict[str, tuple[str, str]] = {
     "sweep": ("86ac81abc908", (
-        "the target loss falls 190× from 50 to 5000 training trajectories (1.9e-4 → 1.0e-6), and from 1000 "
-        "trajectories (20 %) on it is below the paper's full-data SEDC (8.9e-6). The 10 % and 100 % rows are the "
-        "same models as the kuramoto ablation's full SEDC (same data, seed and budget) and agree with it to the "
-        "last digit. Only SEDC runs here: the baselines' curves are not measured."
+        "the target loss falls 190× from 50 to 5000 training trajectories (1.9e-4 → 1.0e-6), and from 1000 trajectories"
+        " (20 %) on it is below the paper's full-data SEDC (8.9e-6). The 10 % and 100 % rows are the same models as the"
+        " kuramoto ablation's full SEDC (same data, seed and budget) and agree with it to the last digit. Only SEDC "
+        "runs here: the baselines' curves are not measured."
     )),
-    "main-burgers": ("86ac81abc908", (
+    "main-burgers": ("23dd1154e508", (
         "SEDC does not beat every baseline here. Open loop (8.4e-4) it is behind RDM (2.0e-4) and DecisionDiffuser "
-        "(5.9e-4); closed loop (2.6e-4, median 1.2e-4) it is close to RDM (2.0e-4, median 1.0e-4), which also "
-        "re-plans on the measured state, but not below it; and it spends the most energy of the learned methods "
-        "that reach the target (0.61, 2.7× the oracle's 0.22). This is the budget's doing: "
-        "600 diffusion steps and one GSF round of 50 plans, where at preset cpu's full training SEDC reaches 6.9e-4 "
-        "open loop and 2.1e-5 closed loop (`python bench/sedc.py burgers`, outside this run). On burgers the "
-        "input map is ill-conditioned (forcing at high wavenumbers is damped within one interval), so SEDC's "
-        "convolutional inverse model is its weak part, and guidance gets no final descent steps there (they "
-        "would find states the inverse model maps to cheap controls the plant does not follow; "
-        "`SEDC.final_guidance_steps`), so the plans stay near the data's energy. Six tasks only: the SEs are "
-        "wide (± 40 %)."
+        "(5.9e-4); closed loop (2.6e-4, median 1.2e-4) it is close to RDM (2.0e-4, median 1.0e-4), which also re-plans "
+        "on the measured state, but not below it; and it spends the most energy of the learned methods that reach the "
+        "target (0.61, 2.7× the oracle's 0.22). This is the budget's doing: 600 diffusion steps and one GSF round of 50"
+        " plans, where at preset cpu's full training SEDC reaches 6.9e-4 open loop and 2.1e-5 closed loop (`python "
+        "bench/sedc.py burgers`, outside this run). On burgers the input map is ill-conditioned (forcing at high "
+        "wavenumbers is damped within one interval), so SEDC's convolutional inverse model is its weak part, and "
+        "guidance gets no final descent steps there (they would find states the inverse model maps to cheap controls "
+        "the plant does not follow; `SEDC.final_guidance_steps`), so the plans stay near the data's energy. Six tasks "
+        "only: the SEs are wide (± 40 %)."
     )),
     "ablate-kuramoto": ("86ac81abc908", (
         "DSD is what makes SEDC work here: without it (joint diffusion of states and controls) the plans end "
@@ -546,64 +547,60 @@ READINGS: dict[str, tuple[str, str]] = {
         "at a time). Burgers' energy falls by as much at σ = 0.1 (−47 % against −55 % here) at a far smaller "
         "cost in target loss; why the two differ is not measured."
     )),
-    "noise-burgers": ("86ac81abc908", (
-        "noise on the training states up to σ = 0.01 costs little (mean 4.2e-3 → 4.6e-3, median 8.5e-4 → "
-        "1.4e-3), σ = 0.1 costs 3.5× in the mean and 11.5× in the median (the paper: 7.1× from σ = 0 to 0.1). "
-        "The energy falls as the noise grows (0.62 → 0.33 at σ = 0.1): the plans do not get cheaper, the "
-        "controls get smaller, as a regression whose inputs (here the noisy states the inverse model reads "
-        "the control from) carry noise shrinks its gain towards zero; that is the textbook effect, not "
-        "measured here one component at a time. The σ = 0 row (2000 trajectories, 50 tasks, LEAN budget) is "
-        "42× the paper's 9.8e-5; its median, 8.5e-4, is the level of the main table's 6 tasks (8.4e-4)."
+    "noise-burgers": ("23dd1154e508", (
+        "noise on the training states up to σ = 0.01 costs little (means 2.9e-3, 2.7e-3, 4.0e-3, within their SEs of "
+        "each other; medians 1.6e-3, 1.2e-3, 1.3e-3), σ = 0.1 costs 3.7× in the mean and 5.9× in the median (the paper:"
+        " 7.1× from σ = 0 to 0.1). The energy falls as the noise grows (0.56 → 0.25 at σ = 0.1, −56 %): the plans do "
+        "not get cheaper, the controls get smaller, as a regression whose inputs (here the noisy states the inverse "
+        "model reads the control from) carry noise shrinks its gain towards zero; that is the textbook effect, not "
+        "measured here one component at a time. The σ = 0 row (2000 trajectories, LEAN budget, 20 tasks) is 30× the "
+        "paper's 9.8e-5 and 3.5× the main table's open-loop SEDC (8.4e-4 on its own 6 tasks; medians 1.6e-3 and "
+        "6.8e-4)."
     )),
-    "ablate-burgers": ("86ac81abc908", (
-        "DSD is what makes SEDC work on burgers too: without it the plans end 50× further from the target (0.16 "
-        "and 0.47, medians 0.06) at 19-26× the energy. DMD, at this budget (600 diffusion steps), hurts: w/o DMD "
-        "is better at both sizes (2.1e-3 against 2.9e-3 at 10 %, 1.2e-3 against 9.3e-3 at 100 %; medians 5.3e-4 "
-        "against 1.0e-3 and 6.5e-4 against 1.6e-3), and at 100 % DMD more than doubles the energy (+119 %, "
-        "1.33 against 0.61; the main table's oracle spends 0.22). The paper has DMD 2.2-2.3× better. The same holds on the "
-        "pendulum at 600 steps (DMD +61-128 % energy, same target loss), while on kuramoto at 1000 steps DMD "
-        "helps (3.3× at 100 %, its ablation): DMD's two U-Nets and their product with y_c have more to learn than "
-        "one U-Net, and 600 steps may be too few for them (a guess: no unit runs one system at two budgets). "
-        "GSF's one round of 50 plans helps at 10 % (1.8×, energy +0.4 %) and changes nothing at "
-        "100 % (identical figures: its fine-tuning did not improve the validation loss). More data makes full "
-        "SEDC worse here (9.3e-3 against 2.9e-3; medians 1.6e-3 against 1.0e-3) but not w/o DMD (1.2e-3 "
-        "against 2.1e-3): the same 600 steps see each trajectory a tenth as often (whether that is why is not "
-        "measured). The variants with DSD are 5-94× above the paper's: the short budget, and this toolkit's "
-        "Burgers card, which fixes details the paper leaves open."
+    "ablate-burgers": ("23dd1154e508", (
+        "DSD is what makes SEDC work on burgers too: without it the plans end 10-15× further from the target (0.045 and"
+        " 0.058, medians 0.034 and 0.041). DMD, at this budget (600 diffusion steps), hurts: w/o DMD is better at both "
+        "sizes (1.1e-3 against 3.0e-3 at 10 %, 1.1e-3 against 5.8e-3 at 100 %; medians 5.1e-4 against 1.4e-3 and 3.5e-4"
+        " against 9.4e-4), and its energy change is mixed: −16 % at 10 %, +38 % at 100 % (0.81 against 0.59; the main "
+        "table's oracle spends 0.22). The paper has DMD 2.2-2.3× better. On kuramoto at 1000 steps DMD helps (3.3× at "
+        "100 %, its ablation): DMD's two U-Nets and their product with y_c have more to learn than one U-Net, and 600 "
+        "steps may be too few for them (a guess: no unit runs one system at two budgets). GSF's one round of 50 plans "
+        "helps at 10 % (1.7×, energy −5 %) and changes nothing at 100 % (identical figures: its fine-tuning did not "
+        "improve the validation loss, so the weights before it were kept). More data makes full SEDC's mean worse "
+        "(5.8e-3 against 3.0e-3) but its median better (9.4e-4 against 1.4e-3): a few tasks carry the 100 % mean. The "
+        "variants with DSD are 3-59× above the paper's: the short budget, and this toolkit's Burgers card, which fixes "
+        "details the paper leaves open. Twenty tasks per row (`TASKS`): the SEs are 17-43 % of the means."
     )),
-    "ablate-pendulum": ("86ac81abc908", (
-        "on the pendulum only DSD changes the target loss: without it (joint diffusion) the plans end at "
-        "1.1e-3 to 1.4e-3, zero control's level (8.8e-4, main table), 2.5-3×10^4 times above full SEDC. The "
-        "three variants with DSD reach the same target loss to two digits (means 4.6e-8, medians 1.05e-8), as "
-        "does DecisionDiffuser in the main table (also a state plan plus an inverse model): the target loss is "
-        "set by what they share, the inverse model's open-loop error, which closed-loop execution removes "
-        "(2.6e-9, main table), not by the state plan, so DMD and GSF cannot show in it (the paper has them 1.8-3.2× better). What they "
-        "change is the energy, and at this budget (600 steps, one GSF round of 50 plans) for the worse: DMD "
-        "raises it by 61 % at 10 % of the data and 128 % at 100 % (full SEDC 1.93× and 3.72× the main table's "
-        "oracle energy 0.0015, w/o DMD 1.20× and 1.63×), GSF by 0 % and 23 % (the paper: a 13-38 % cut). "
-        "So the main table's SEDC energy (1.97× the oracle's, where DecisionDiffuser spends 1.17×) is DMD's "
-        "doing; why DMD's plans cost more here is not measured (their smoothness would say). More data "
-        "raises the energy of every variant with DSD (the same 600 steps see each trajectory a tenth as often; "
-        "whether that is the cause is not measured)."
+    "ablate-pendulum": ("23dd1154e508", (
+        "on the pendulum only DSD changes the target loss: without it (joint diffusion) the plans end at 1.0e-3 to "
+        "1.2e-3, zero control's level (8.8e-4 on the main table's tasks), 1.7-2.1×10^4 times above full SEDC. The three"
+        " variants with DSD reach the same target loss to two digits (means 5.8e-8 to 5.9e-8, medians 1.1e-8), as does "
+        "DecisionDiffuser in the main table (also a state plan plus an inverse model): the target loss is set by what "
+        "they share, the inverse model's open-loop error, which closed-loop execution removes (2.6e-9, main table), not"
+        " by the state plan, so DMD and GSF cannot show in it (the paper has them 1.8-3.2× better). What they change is"
+        " the energy, and at this budget (600 steps, one GSF round of 50 plans) for the worse: DMD raises it by 45 % at"
+        " 10 % of the data and 137 % at 100 % (full SEDC 0.0032 and 0.0067, w/o DMD 0.0022 and 0.0028), GSF by 0 % and "
+        "13 % (the paper: a 13-38 % cut). So the main table's SEDC energy (1.97× the oracle's, where DecisionDiffuser "
+        "spends 1.17×) is DMD's doing; why DMD's plans cost more here is not measured (their smoothness would say). "
+        "More data raises the energy of every variant with DSD (the same 600 steps see each trajectory a tenth as "
+        "often; whether that is the cause is not measured). Twenty tasks per row (`TASKS`)."
     )),
-    "main-pendulum": ("86ac81abc908", (
-        "SEDC beats every baseline in both executions, but open loop only by a hair: 4.58e-8 against "
-        "DecisionDiffuser's 4.61e-8 (within one SE; medians 9.9e-9 and 1.1e-8); closed loop 2.6e-9. Both are four "
-        "orders below the paper's 3.5e-4 (on these tasks zero control already reaches 8.8e-4)."
-        " SEDC spends 1.97× the oracle's energy where DecisionDiffuser spends 1.17×: at this budget (600 "
-        "steps, one GSF round of 50 plans) SEDC's additions raise the energy instead of lowering it, as on "
-        "swing39; at preset cpu's full training (`python bench/sedc.py pendulum`, outside this run) SEDC spent "
-        "1.15×. The pendulum ablation attributes it to DMD: without DMD, at 500 trajectories, SEDC spends "
-        "1.20× the oracle's energy at the same target loss. The offline-RL baselines "
-        "(BC, BPPO) stay at zero control's level with nearly no control (energy ≤ 1.5e-5); the joint-diffusion "
-        "ones end at or above it (1.3e-3, 9.7e-4) while spending 45-60× the oracle's energy. PID ends further "
-        "from the targets than zero control (0.315) because they are not set-points: they are states the "
-        "pendulum passes through as it falls from near upright (mean |θ_f| 4.4 rad, |θ̇_f| 3.4 rad/s), and a "
-        "regulator that pulls θ to θ_f and damps θ̇ fights the swing. Its tuning knows it: every gain it tried "
-        "did worse than no control on the training tasks (cost 0.18 against 7.5e-4), and it ended below the "
-        "grid's lowest ω, at Kp = 0.31 with no I or D, which still misses θ_f and θ̇_f about equally "
-        "(`python bench/pid_tuning.py`, outside this run). A grid that includes zero gain would return zero "
-        "control's 8.8e-4; not changed."
+    "main-pendulum": ("23dd1154e508", (
+        "SEDC beats every baseline in both executions, but open loop only by a hair: 4.58e-8 against DecisionDiffuser's"
+        " 4.61e-8 (within one SE; medians 9.9e-9 and 1.1e-8); closed loop 2.6e-9. Both are four orders below the "
+        "paper's 3.5e-4 (on these tasks zero control already reaches 8.8e-4). SEDC spends 1.97× the oracle's energy "
+        "where DecisionDiffuser spends 1.17×: at this budget (600 steps, one GSF round of 50 plans) SEDC's additions "
+        "raise the energy instead of lowering it, as on swing39; at preset cpu's full training (`python bench/sedc.py "
+        "pendulum`, outside this run) SEDC spent 1.15×. The pendulum ablation attributes it to DMD: on its 20 tasks DMD"
+        " raises full SEDC's energy by 45 % (500 trajectories) and 137 % (5000) at the same target loss. The offline-RL"
+        " baselines (BC, BPPO) stay at zero control's level with nearly no control (energy ≤ 1.5e-5); the "
+        "joint-diffusion ones end at or above it (1.3e-3, 9.7e-4) while spending 45-60× the oracle's energy. PID ends "
+        "further from the targets than zero control (0.315) because they are not set-points: they are states the "
+        "pendulum passes through as it falls from near upright (mean |θ_f| 4.4 rad, |θ̇_f| 3.4 rad/s), and a regulator "
+        "that pulls θ to θ_f and damps θ̇ fights the swing. Its tuning knows it: every gain it tried did worse than no "
+        "control on the training tasks (cost 0.18 against 7.5e-4), and it ended below the grid's lowest ω, at Kp = 0.31"
+        " with no I or D, which still misses θ_f and θ̇_f about equally (`python bench/pid_tuning.py`, outside this "
+        "run). A grid that includes zero gain would return zero control's 8.8e-4; not changed."
     )),
     "main-swing39": ("86ac81abc908", (
         "closed loop, SEDC beats every baseline by 300× (2.0e-9 against DecisionDiffuser's 6.0e-7). Open loop it "
