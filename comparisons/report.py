@@ -508,7 +508,7 @@ def _mpc_table(summaries: dict[str, Any]) -> str:
 #: code version of that run, markdown). A reading of another code version is printed with a
 #: warning that the numbers above may no longer fit it.
 READINGS: dict[str, tuple[str, str]] = {
-    "sweep": ("86ac81abc908", (
+    "sweep": ("23dd1154e508", (
         "the target loss falls 190× from 50 to 5000 training trajectories (1.9e-4 → 1.0e-6), and from 1000 trajectories"
         " (20 %) on it is below the paper's full-data SEDC (8.9e-6). The 10 % and 100 % rows are the same models as the"
         " kuramoto ablation's full SEDC (same data, seed and budget) and agree with it to the last digit. Only SEDC "
@@ -526,26 +526,25 @@ READINGS: dict[str, tuple[str, str]] = {
         "the plant does not follow; `SEDC.final_guidance_steps`), so the plans stay near the data's energy. Six tasks "
         "only: the SEs are wide (± 40 %)."
     )),
-    "ablate-kuramoto": ("86ac81abc908", (
-        "DSD is what makes SEDC work here: without it (joint diffusion of states and controls) the plans end "
-        "further from the target than zero control (1.15 and 0.464 against 0.115) at 20-60× the energy, their "
-        "generated controls not consistent with their states (the paper: 370-610× worse without DSD; here "
-        "10^5×). DMD helps at both sizes, clearest in the medians (7.6× at 10 %, 19× at 100 %; the paper 4.7× "
-        "and 2.0× in means). GSF's one round of 100 plans lowers the median 1.7× at 10 % and changes nothing at "
-        "100 % (identical figures: its fine-tuning did not improve the validation loss, so the weights before it "
-        "were kept), and it cannot lower the energy, which is the oracle's (1.709) for every variant with DSD; "
-        "the paper's 13 % energy cut is of plans that spent twice its baselines' energy."
+    "ablate-kuramoto": ("23dd1154e508", (
+        "DSD is what makes SEDC work here: without it (joint diffusion of states and controls) the plans end further "
+        "from the target than zero control (1.15 and 0.464 against 0.115) at 20-60× the energy, their generated "
+        "controls not consistent with their states (the paper: 370-610× worse without DSD; here 10^5×). DMD helps at "
+        "both sizes, clearest in the medians (7.6× at 10 %, 19× at 100 %; the paper 4.7× and 2.0× in means). GSF's one "
+        "round of 100 plans lowers the median 1.7× at 10 % and changes nothing at 100 % (identical figures: its "
+        "fine-tuning did not improve the validation loss, so the weights before it were kept), and it cannot lower the "
+        "energy, which is the oracle's (1.709) for every variant with DSD; the paper's 13 % energy cut is of plans that"
+        " spent twice its baselines' energy."
     )),
-    "noise-kuramoto": ("86ac81abc908", (
-        "the target loss grows with the noise on the training states at every step (means 1.1e-5, 3.4e-5, "
-        "3.2e-4, 8.3e-2; medians 2.6e-8, 1.4e-6, 6.9e-5, 6.9e-2), close to the paper's at σ ≤ 0.01 (1.3×, 2.8×, "
-        "0.57×) and 26× above it at σ = 0.1, where the plans end near zero control's 0.115 at half the oracle's "
-        "energy (0.78 against 1.71). σ = 0.1 on both y_t and y_(t+1) is as large as what one step of the "
-        "data's controls changes (dt·std(u) = 0.1·√2 per phase, from the card), so the inverse model, which "
-        "reads u_t off that change, sees a signal-to-noise ratio near one and, as any regression on noisy "
-        "inputs, shrinks its gain towards zero: smaller controls, not cheaper plans (not measured one component "
-        "at a time). Burgers' energy falls by as much at σ = 0.1 (−47 % against −55 % here) at a far smaller "
-        "cost in target loss; why the two differ is not measured."
+    "noise-kuramoto": ("23dd1154e508", (
+        "the target loss grows with the noise on the training states at every step (means 1.1e-5, 3.4e-5, 3.2e-4, "
+        "8.3e-2; medians 2.6e-8, 1.4e-6, 6.9e-5, 6.9e-2), close to the paper's at σ ≤ 0.01 (1.3×, 2.8×, 0.57×) and 26× "
+        "above it at σ = 0.1, where the plans end near zero control's 0.115 at half the oracle's energy (0.78 against "
+        "1.71). σ = 0.1 on both y_t and y_(t+1) is as large as what one step of the data's controls changes (dt·std(u) "
+        "= 0.1·√2 per phase, from the card), so the inverse model, which reads u_t off that change, sees a "
+        "signal-to-noise ratio near one and, as any regression on noisy inputs, shrinks its gain towards zero: smaller "
+        "controls, not cheaper plans (not measured one component at a time). Burgers' energy falls by as much at σ = "
+        "0.1 (−56 % against −55 % here) at a far smaller cost in target loss; why the two differ is not measured."
     )),
     "noise-burgers": ("23dd1154e508", (
         "noise on the training states up to σ = 0.01 costs little (means 2.9e-3, 2.7e-3, 4.0e-3, within their SEs of "
@@ -602,71 +601,79 @@ READINGS: dict[str, tuple[str, str]] = {
         " with no I or D, which still misses θ_f and θ̇_f about equally (`python bench/pid_tuning.py`, outside this "
         "run). A grid that includes zero gain would return zero control's 8.8e-4; not changed."
     )),
-    "main-swing39": ("86ac81abc908", (
-        "closed loop, SEDC beats every baseline by 300× (2.0e-9 against DecisionDiffuser's 6.0e-7). Open loop it "
-        "does not: 7.8e-7 is 29 % above DecisionDiffuser's, where the paper has it 60.5 % below, and it spends "
-        "more (4.29 against 3.67; the oracle 2.93). The open-loop error is uniform over the tasks (median 7.1e-7, "
-        "SE 10 % of the mean), so it is the inverse models' one-step error accumulating over 32 steps rather than a "
-        "few failed plans, and both methods share it; closed-loop execution corrects it at every step. At this "
-        "budget (one GSF round of 100 plans) SEDC's additions over DecisionDiffuser, DMD and GSF, buy nothing "
-        "on swing39; which of the two costs the energy is not measured here (the ablation runs on burgers, "
-        "kuramoto and pendulum). DiffPhyCon and AdaptDiffuser (joint diffusion) stay at zero control's level "
-        "(0.166), as on kuramoto; NMPC takes 15 min for the 50 tasks, SEDC 6 min including training."
+    "main-swing39": ("23dd1154e508", (
+        "closed loop, SEDC beats every baseline by 300× (2.0e-9 against DecisionDiffuser's 6.0e-7). Open loop it does "
+        "not: 7.8e-7 is 29 % above DecisionDiffuser's, where the paper has it 60.5 % below, and it spends more (4.29 "
+        "against 3.67; the oracle 2.93). The open-loop error is uniform over the tasks (median 7.1e-7, SE 10 % of the "
+        "mean), so it is the inverse models' one-step error accumulating over 32 steps rather than a few failed plans, "
+        "and both methods share it; closed-loop execution corrects it at every step. At this budget (one GSF round of "
+        "100 plans) SEDC's additions over DecisionDiffuser, DMD and GSF, buy nothing on swing39; which of the two costs"
+        " the energy is not measured here (the ablation runs on burgers, kuramoto and pendulum). DiffPhyCon and "
+        "AdaptDiffuser (joint diffusion) stay at zero control's level (0.166), as on kuramoto. The true-model NMPC is "
+        "left out of this table at preset cpu (`LEFT_OUT`: the longest single method of the report); the oracle, one "
+        "open-loop IPOPT solve per task, stays."
     )),
-    "main-kuramoto": ("86ac81abc908", (
-        "closed loop, SEDC beats every baseline (1.3e-9, RDM next at 1.0e-8); open loop, the paper's protocol, "
-        "its mean 1.2e-6 is below DecisionDiffuser's 3.6e-6 but above RDM's 1.0e-8. RDM re-plans on the measured "
-        "state, a closed-loop method, so the like-for-like comparison is SEDC closed loop; and the open-loop mean "
-        "is carried by a few tasks (± 9.7e-7; median 7.1e-9 against RDM's 6.8e-9). Every method that reaches the "
-        "target spends the oracle's energy (1.709): on these tasks guidance finds the minimum-energy plan, where the "
-        "paper's SEDC spends half of its baselines'. DiffPhyCon and AdaptDiffuser, joint diffusion over states "
-        "and controls, stay near zero control's 0.115: their generated controls are not consistent with their "
-        "states, the failure DSD removes (the ablation's w/o DSD row)."
+    "main-kuramoto": ("23dd1154e508", (
+        "closed loop, SEDC beats every baseline (4.8e-9, RDM next at 9.9e-9: 2.0×); open loop, the paper's protocol, "
+        "its mean 1.1e-5 is 1.3× the paper's 8.9e-6 and behind DecisionDiffuser's 3.5e-6 and RDM's 9.9e-9. RDM re-plans"
+        " on the measured state, a closed-loop method, so the like-for-like comparison is SEDC closed loop; and the "
+        "open-loop mean is carried by a few tasks (± 7.5e-6; median 2.6e-8 against DecisionDiffuser's 5.9e-7 and RDM's "
+        "6.0e-9). Every method that reaches the target spends the oracle's energy (1.71): on these tasks guidance finds"
+        " the minimum-energy plan, where the paper's SEDC spends half of its baselines'. DiffPhyCon and AdaptDiffuser, "
+        "joint diffusion over states and controls, end beyond zero control's 0.115 (0.14 and 0.17): their generated "
+        "controls are not consistent with their states, the failure DSD removes (the ablation's w/o DSD row). On the "
+        "REDUCED budget of every kuramoto table, SEDC here is the same model as the noise study's σ = 0 row and DMD γ's"
+        " γ = 1 (the same target loss to the last digit)."
     )),
-    "dmd-gamma": ("86ac81abc908", (
+    "dmd-gamma": ("23dd1154e508", (
         "the means are carried by one or two of the 50 tasks per cell (at γ = 4 one task of SEDC's has target loss "
         "2.0e-2 and makes the whole mean; at γ = 2 one of O1-only's, 2.0e-2), so the mean columns say little about "
         "which mode is better. The medians do: O1 + O2 is below O1 only at every γ (2.6e-8 against 6.0e-7, 3.8e-8 "
         "against 5.3e-8, 4.5e-8 against 5.6e-8), the paper's ordering, with the gap shrinking as γ grows, where the "
-        "paper's widens. Both modes reach medians 100-1000× below the paper's means: these tasks and this budget "
-        "(one GSF round) differ from the paper's. The few failed tasks were not looked into one by one.")),
-    "rank-deficient": ("86ac81abc908", (
-        "DSD reaches the target to 8.3e-6 (median 6.0e-6) at the analytic minimum energy (0.193 against 0.194: "
-        "0.5 % below it, the price of not reaching the target exactly); joint diffusion ends at 1.0e-2, −99.9 % "
-        "for DSD where the paper claims over −70 %. The plant sees only u1 + u2. DSD's controls come from the "
-        "inverse model plus the least-norm step (the null space of ∂y_(t+1)/∂u, found by probing), so they split "
-        "u1 = u2: their share in B's null space is 2.8e-8 (above). Joint diffusion generates the split as well, "
-        "and 52 % of its control's norm lies in the null space: of its energy 0.19, 27 % moves nothing, and the "
-        "part that acts (0.14, below the minimum needed) does not produce the states it generated beside it, "
-        "whose last one is the target (inpainted).")),
-    "nonaffine": ("86ac81abc908", (
+        "paper's widens. Both modes reach medians 100-1000× below the paper's means: these tasks and this budget (one "
+        "GSF round) differ from the paper's. The few failed tasks were not looked into one by one."
+    )),
+    "rank-deficient": ("23dd1154e508", (
+        "DSD reaches the target to 8.3e-6 (median 6.0e-6) at the analytic minimum energy (0.193 against 0.194: 0.5 % "
+        "below it, the price of not reaching the target exactly); joint diffusion ends at 1.0e-2, −99.9 % for DSD where"
+        " the paper claims over −70 %. The plant sees only u1 + u2. DSD's controls come from the inverse model plus the"
+        " least-norm step (the null space of ∂y_(t+1)/∂u, found by probing), so they split u1 = u2: their share in B's "
+        "null space is 2.8e-8 (above). Joint diffusion generates the split as well, and 52 % of its control's norm lies"
+        " in the null space: of its energy 0.19, 27 % moves nothing, and the part that acts (0.14, below the minimum "
+        "needed) does not produce the states it generated beside it, whose last one is the target (inpainted)."
+    )),
+    "nonaffine": ("23dd1154e508", (
         "DSD's lower target loss (0.019 against joint diffusion's 0.28, −93 %; the paper −38 %) does not mean it "
-        "controls the system: its 0.019 is zero control's (above), at energy 0.0013 against the oracle's 0.173. "
-        "The control enters as u1² − u2², so u and −u give the same transition, and for the data's symmetric "
-        "U(−1, 1) controls the inverse model's regression target E[u | transition] is 0: DSD returns controls "
-        "near zero. Joint diffusion, at this budget, generates controls that do not match its states and ends "
-        "further away than doing nothing (energy 1.49). What would work is an inverse that picks one preimage "
-        "(e.g. the least-norm solution of u1² − u2² = s); not built.")),
-    "linear-check": ("86ac81abc908", (
-        "guidance plus the final descent solve the convex minimum-energy problem on every task from round 0 "
-        "(J/J* = 1.0000), so GSF cannot lower the guided energy further; what it improves is the model itself: "
-        "the unguided plans' J/J* falls 9.61 → 4.88 → 1.68 → 1.15 (−49 %, −66 %, −31 % per round) for SEDC "
-        "and 10.69 → 1.19 for DMD's linear mode, which is the paper's claim in the form a linear system allows.")),
-    "dmd-order": ("86ac81abc908", (
-        "linear and quadratic work for all three variants (medians 2e-11 and 2e-7). The cubic row fails for all "
-        "three alike, and not only on the few far targets (above: the tasks with |x1(T)| ≤ 1 still have median "
-        "7e-3). The cause is the inverse model, which the three variants share in kind, not the state plan. "
-        "Measured outside this run by `python bench/inverse_conditioning.py` (the same data, 1000 steps, no GSF; "
-        "`--system oscillator_quadratic` for the contrast): the cubic model's state plans are dynamically "
-        "consistent (least-squares residual per transition 3.0e-9), and their exact controls would reach target "
-        "loss 8.2e-7 at energy 0.222, the oracle's (0.220, `python -m comparisons compare --system oscillator_cubic "
-        "--methods oracle --tasks 50`); but the inverse model errs by RMS 0.116 on the plans' "
-        "transitions against 0.008 on true ones, because it reads the control off x1(t+1), which the control "
-        "moves by only 0.005 per unit (inverse gain 2.1e3 per state unit on x1, where a least-squares inverse "
-        "has 0.52): an inconsistency of 5e-5 in x1 becomes a control error of 0.1. The quadratic model has gain "
-        "50 there and plans ten times more consistent (3.0e-10), so its errors stay at 1e-3. The energy 0.138, "
-        "below the oracle's, is that error: the controls are too small, not cheaper. Training the inverse "
-        "model to be insensitive to such off-manifold changes (e.g. noise on y(t+1)) is the fix; not built.")),
+        "controls the system: its 0.019 is zero control's (above), at energy 0.0013 against the oracle's 0.173. The "
+        "control enters as u1² − u2², so u and −u give the same transition, and for the data's symmetric U(−1, 1) "
+        "controls the inverse model's regression target E[u | transition] is 0: DSD returns controls near zero. Joint "
+        "diffusion, at this budget, generates controls that do not match its states and ends further away than doing "
+        "nothing (energy 1.49). What would work is an inverse that picks one preimage (e.g. the least-norm solution of "
+        "u1² − u2² = s); not built."
+    )),
+    "linear-check": ("23dd1154e508", (
+        "guidance plus the final descent solve the convex minimum-energy problem on every task from round 0 (J/J* = "
+        "1.0000), so GSF cannot lower the guided energy further; what it improves is the model itself: the unguided "
+        "plans' J/J* falls 5.95 → 3.18 → 1.39 → 1.29 over the three rounds for SEDC (−47 %, −56 %, −7 % per round) and "
+        "6.57 → 2.95 → 1.47 → 1.32 for DMD's linear mode, which is the paper's claim in the form a linear system allows"
+        " (the paper: −37.7 % and −13.0 % in the first round, 4.2 % and 2.0 % later; here the third round gains least)."
+    )),
+    "dmd-order": ("23dd1154e508", (
+        "linear and quadratic work for all three variants (medians 2e-11 and 2e-7). The cubic row fails for all three "
+        "alike, and not only on the few far targets (above: the tasks with |x1(T)| ≤ 1 still have median 7e-3). The "
+        "cause is the inverse model, which the three variants share in kind, not the state plan. Measured outside this "
+        "run by `python bench/inverse_conditioning.py` (the same data, 1000 steps, no GSF; `--system "
+        "oscillator_quadratic` for the contrast): the cubic model's state plans are dynamically consistent "
+        "(least-squares residual per transition 3.0e-9), and their exact controls would reach target loss 8.2e-7 at "
+        "energy 0.222, the oracle's (0.220, `python -m comparisons compare --system oscillator_cubic --methods oracle "
+        "--tasks 50`); but the inverse model errs by RMS 0.116 on the plans' transitions against 0.008 on true ones, "
+        "because it reads the control off x1(t+1), which the control moves by only 0.005 per unit (inverse gain 2.1e3 "
+        "per state unit on x1, where a least-squares inverse has 0.52): an inconsistency of 5e-5 in x1 becomes a "
+        "control error of 0.1. The quadratic model has gain 50 there and plans ten times more consistent (3.0e-10), so "
+        "its errors stay at 1e-3. The energy 0.138, below the oracle's, is that error: the controls are too small, not "
+        "cheaper. Training the inverse model to be insensitive to such off-manifold changes (e.g. noise on y(t+1)) is "
+        "the fix; not built."
+    )),
 }
 
 
