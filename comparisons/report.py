@@ -695,15 +695,14 @@ def _load_record(path: Path, settings: dict[str, Any], version: str) -> dict[str
     return rec if rec.get("settings") == settings and rec.get("code_version") == version else None
 
 
-#: Minutes each unit is expected to take on a two-core laptop CPU (one torch thread each, two
-#: units at a time): measured at code version 86ac81abc908, less what the present budgets
-#: (`TASKS`, `LEFT_OUT`, `BUDGETS`) and ``sedc-no-gsf``'s shared weights remove from each.
-#: ``units_at_once > 1`` starts the longest first so that the last to finish is a short one;
-#: nothing else reads them.
+#: Minutes each unit took in the timed from-scratch run at code version 23dd1154e508 on a
+#: two-core laptop CPU (one torch thread each, two units at a time; the page's per-unit
+#: table). ``units_at_once > 1`` starts the longest first so that the last to finish is a
+#: short one; nothing else reads them.
 EXPECTED_MINUTES: dict[str, float] = {
-    "main-burgers": 46.8, "ablate-burgers": 29.7, "main-pendulum": 26.5, "ablate-pendulum": 25.6, "noise-burgers": 25.5,
-    "dmd-order": 22.7, "main-swing39": 22.5, "dmd-gamma": 16.8, "sweep": 16.6, "ablate-kuramoto": 15.3,
-    "noise-kuramoto": 13.9, "main-kuramoto": 13.5, "linear-check": 8.0, "nonaffine": 5.5, "rank-deficient": 5.4,
+    "main-burgers": 45.1, "ablate-burgers": 29.7, "main-swing39": 27.6, "dmd-order": 27.3, "ablate-pendulum": 26.8,
+    "noise-burgers": 26.2, "main-pendulum": 21.7, "dmd-gamma": 18.5, "ablate-kuramoto": 17.4, "sweep": 17.1,
+    "main-kuramoto": 15.4, "noise-kuramoto": 15.4, "linear-check": 10.0, "nonaffine": 6.5, "rank-deficient": 6.2,
 }
 
 
