@@ -65,7 +65,7 @@ def inverse_controls(model: sedc.SEDC, y_t: np.ndarray, y_next: np.ndarray) -> n
     """``f_φ(y_t, y_{t+1})`` of ``model``: ``(K, N), (K, N) -> (K, M)`` in physical units."""
     with torch.no_grad():
         f = lambda a: torch.as_tensor(a, dtype=torch.float32, device=model.device)  # noqa: E731
-        return model._inverse(f(y_t), f(y_next)).double().cpu().numpy()
+        return model.inverse_controls(f(y_t), f(y_next)).double().cpu().numpy()
 
 
 def main() -> None:

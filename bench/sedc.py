@@ -17,6 +17,7 @@ Parts (select any on the command line; default: all):
     python bench/sedc.py kuramoto --load runs/bench --set guidance_final_steps=64   # re-plan only
     python bench/sedc.py rank_deficient nonaffine --train-size 2000
     python bench/sedc.py pendulum --set train_steps=1500 --set gsf_rounds=1
+    python bench/sedc.py kuramoto --method sedc-paper              # SEDC as published
 """
 
 from __future__ import annotations
@@ -50,10 +51,11 @@ def _fmt(x: np.ndarray) -> str:
     return f"{np.mean(x):.3e} ± {_se(x):.1e}"
 
 
-def _train(system: dynamics.ControlSystem, n_train: int, seed: int, **overrides: Any) -> tuple[sedc.SEDC, float]:
+def _train(system: dynamics.ControlSystem, n_train: int, seed: int, method: str = "sedc",
+           **overrides: Any) -> tuple[sedc.SEDC, float]:
     data = system.dataset(n_train, seed=seed)
     t0 = time.perf_counter()
-    model = sedc.SEDC(system, preset="cpu", seed=seed, **overrides).fit(data)
+    model = sedc.from_name(method, system, preset="cpu", seed=seed, **overrides).fit(data)
     return model, time.perf_counter() - t0
 
 
@@ -74,23 +76,27 @@ def _obtain(name: str, args: argparse.Namespace) -> tuple[sedc.SEDC, float]:
         if args.overrides:  # planning settings only: the weights stay as trained
             model.config = dataclasses.replace(model.config, **args.overrides)
         return model, float("nan")
-    model, seconds = _train(dynamics.make(name), args.train_size, args.seed, **args.overrides)
+    model, seconds = _train(dynamics.make(name), args.train_size, args.seed, args.method, **args.overrides)
     if args.save:
         model.save(os.path.join(args.save, name))
     return model, seconds
 
 
-def _train_summary(model: sedc.SEDC, seconds: float) -> None:
+def _train_summary(model: sedc.SEDC, seconds: float, args: argparse.Namespace) -> None:
     h = model.history["train"]
-    print(f"  parameters: {model.num_parameters()}  (c = {model.width})")
-    print(f"  training incl. GSF: {seconds:.0f} s (initial training {h['seconds']:.0f} s, {h['steps']} steps)")
-    if "inverse_control_rmse" in h:
-        print(f"  inverse model on true validation trajectories: control RMSE {h['inverse_control_rmse']:.3e}, "
-              f"open-loop target loss {h['inverse_open_loop_target_loss']:.3e}")
+    print(f"  parameters {model.num_parameters()}  (c = {model.width}, U-Net base {model.unet_base}, "
+          f"K = {model.schedule.K}, inverse model {model.inverse_kind}, guidance {model.config.guidance} λ = {model.config.guidance_scale:g})")
+    print(f"  training incl. GSF: {seconds:.0f} s (initial training {h['seconds']:.0f} s, {h['steps']} steps); "
+          f"simulated trajectories {model.simulated_trajectories}; input rank {model.input_rank}")
+    if model.inverse is not None:  # a diagnostic outside fit: it simulates the held-out trajectories' controls
+        err = model.inverse_error(model._split(model.system.dataset(args.train_size, seed=args.seed))[1], simulate=True)
+        print(f"  inverse model on true validation trajectories: control RMSE {err['inverse_control_rmse']:.3e}, "
+              f"open-loop target loss {err['inverse_open_loop_target_loss']:.3e}")
     for r in model.history["gsf"]:
-        print(f"  GSF round {r['round']}: energy {r['energy']:.3f}, target loss {r['target_loss']:.3e}, "
-              f"accepted {r['accepted']}/{r['generated']}, fine-tune steps {r.get('finetune_steps', 0)}, "
-              f"{r['seconds']:.0f} s")
+        print(f"  GSF round {r['round']}: energy {r['energy']:.4g}, target loss {r['target_loss']:.3e}, "
+              f"accepted {r['accepted']}/{r['generated']}, fine-tune steps {r.get('finetune_steps', 0)} "
+              f"(best at {r.get('best_step')}; validation loss {r.get('val_loss_before', float('nan')):.4g} -> "
+              f"{r.get('val_loss_after', float('nan')):.4g} on {r.get('validation_size')}), {r['seconds']:.0f} s")
 
 
 def _oracle(system: dynamics.ControlSystem, y0: np.ndarray, yf: np.ndarray) -> tuple[np.ndarray | None, str]:
@@ -109,8 +115,8 @@ def kuramoto(args: argparse.Namespace) -> dict[str, Any]:
     system = dynamics.make("kuramoto")
     y0, yf = system.tasks(args.tasks, seed=args.seed)
     model, train_s = _obtain("kuramoto", args)
-    print(f"kuramoto: {args.train_size} trajectories, preset cpu, {args.tasks} tasks, seed {args.seed}")
-    _train_summary(model, train_s)
+    print(f"kuramoto: {args.method}, {args.train_size} trajectories, preset cpu {args.overrides or ''}, {args.tasks} tasks, seed {args.seed}")
+    _train_summary(model, train_s, args)
     for lam in args.guidance:
         ev, s, _ = _plan(model, y0, yf, execution="closed-loop", guidance_scale=lam)
         print(f"  closed-loop, λ = {lam:g}: target loss {_fmt(ev['target_loss'])}, energy {_fmt(ev['energy'])}, {s:.1f} s")
@@ -147,7 +153,7 @@ def _dsd_vs_joint(name: str, args: argparse.Namespace) -> dict[str, Any]:
     out: dict[str, Any] = {}
     print(f"{name}: {args.train_size} trajectories, preset cpu without GSF, {args.tasks} tasks")
     for label, dsd in (("dsd", True), ("joint", False)):
-        model, train_s = _train(system, args.train_size, args.seed, dsd=dsd, **{"gsf_rounds": 0, **args.overrides})
+        model, train_s = _train(system, args.train_size, args.seed, args.method, dsd=dsd, **{"gsf_rounds": 0, **args.overrides})
         ev, s, plan = _plan(model, y0, yf)
         print(f"  {label}: target loss {_fmt(ev['target_loss'])}, energy {_fmt(ev['energy'])}, "
               f"parameters {model.num_parameters()['total']}, train {train_s:.0f} s, plan {s:.1f} s")
@@ -173,8 +179,8 @@ def _single(name: str, args: argparse.Namespace) -> dict[str, Any]:
     system = dynamics.make(name)
     y0, yf = system.tasks(args.tasks, seed=args.seed)
     model, train_s = _obtain(name, args)
-    print(f"{name}: {args.train_size} trajectories, preset cpu {args.overrides or ''}, {args.tasks} tasks")
-    _train_summary(model, train_s)
+    print(f"{name}: {args.method}, {args.train_size} trajectories, preset cpu {args.overrides or ''}, {args.tasks} tasks")
+    _train_summary(model, train_s, args)
     out: dict[str, Any] = {"train_seconds": train_s}
     for execution in ("open-loop", "closed-loop"):
         ev, s, _ = _plan(model, y0, yf, execution=execution)
@@ -214,6 +220,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--tasks", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    p.add_argument("--method", default="sedc", help="diffusion method by name (sedc, sedc-paper, sedc-paper+inverse, ...)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="SEDCConfig override (JSON value)")
     p.add_argument("--json", help="also write the figures to this JSON file")
     p.add_argument("--save", help="save each part's trained model in FOLDER/<part>")

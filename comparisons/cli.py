@@ -1,6 +1,6 @@
 """Command line: ``python -m comparisons <subcommand>`` (also installed as ``sedc``).
 
-Subcommands: compare, sweep, ablate, linear-check, dmd-gamma, dmd-order, noise, swing, report.
+Subcommands: compare, sweep, ablate, linear-check, dmd-gamma, dmd-order, noise, additions, swing, report.
 Run ``python -m comparisons <subcommand> --help`` for each one's options.
 """
 
@@ -144,6 +144,13 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p, "runs/noise")
     _budget_arg(p)
 
+    p = sub.add_parser("additions", help="sedc-paper, then one of the toolkit's additions at a time up to sedc")
+    _system_args(p, "kuramoto")
+    p.add_argument("--train-size", type=int, default=None)
+    p.add_argument("--no-oracle", action="store_true", help="leave out the true-model optimum (the energy / J* column)")
+    _common(p, "runs/additions")
+    _budget_arg(p)
+
     p = sub.add_parser("swing", help="39-bus grid recovery after a fault")
     p.add_argument("--methods", default="sedc,decision-diffuser,pid,oracle")
     p.add_argument("--train-size", type=int, default=None)
@@ -266,6 +273,12 @@ def _dispatch(args: argparse.Namespace, argv: Sequence[str]) -> int:
     elif args.command == "noise":
         system = dynamics.make(args.system, **dict(args.param))
         table = experiments.noise(system, out, command, methods=registry.resolve(args.methods, system), train_size=args.train_size, **kw)
+    elif args.command == "additions":
+        system = dynamics.make(args.system, **dict(args.param))
+        table = experiments.additions(system, out, command, train_size=args.train_size, oracle=not args.no_oracle, **kw)
+        print(experiments.additions_markdown(table))
+        print(f"wrote {out / 'results.json'}")
+        return 0
     elif args.command == "swing":
         system = dynamics.make("swing39")
         table = experiments.swing(out, command, methods=registry.resolve(args.methods, system), train_size=args.train_size, **kw)

@@ -240,19 +240,24 @@ def _linear_variant(system: dynamics.LinearSystem, variant: str, data: dynamics.
     rounds: list[dict[str, float]] = []
 
     def record(round_index: int, m: Any) -> None:
-        u = m.plan(y0, yf).u
-        scores = evaluate(system, y0, yf, u)
-        err = np.linalg.norm((u - star).reshape(n_tasks, -1), axis=1) / np.linalg.norm(star.reshape(n_tasks, -1), axis=1)
-        free = evaluate(system, y0, yf, m.plan(y0, yf, guidance_scale=0.0).u)  # the model's own distribution
-        row = {"round": round_index, "relative_control_error": float(err.mean()), "J_over_Jstar": float((scores["energy"] / j_star).mean()),
-               "energy": float(scores["energy"].mean()), "target_loss": float(scores["target_loss"].mean()),
+        def scores(lam: float | None) -> tuple[dict[str, np.ndarray], np.ndarray]:
+            u = m.plan(y0, yf, guidance_scale=lam).u
+            err = np.linalg.norm((u - star).reshape(n_tasks, -1), axis=1) / np.linalg.norm(star.reshape(n_tasks, -1), axis=1)
+            return evaluate(system, y0, yf, u), err
+
+        free, free_err = scores(0.0)  # what the model learned: its own distribution, no guidance
+        guided, guided_err = scores(None)  # the configured guidance (and, for sedc, the final descent steps)
+        row = {"round": round_index,
                "J_over_Jstar_unguided": float((free["energy"] / j_star).mean()),
-               "target_loss_unguided": float(free["target_loss"].mean())}
+               "relative_control_error_unguided": float(free_err.mean()),
+               "target_loss_unguided": float(free["target_loss"].mean()),
+               "J_over_Jstar": float((guided["energy"] / j_star).mean()), "relative_control_error": float(guided_err.mean()),
+               "energy": float(guided["energy"].mean()), "target_loss": float(guided["target_loss"].mean())}
         rounds.append(row)
         if progress:
-            print(f"[linear-check {variant}] round {round_index}: J/J* {row['J_over_Jstar']:.4f} (unguided "
-                  f"{row['J_over_Jstar_unguided']:.4f}), rel. error {row['relative_control_error']:.3g}, target loss "
-                  f"{row['target_loss']:.3g}", file=sys.stderr, flush=True)
+            print(f"[linear-check {variant}] round {round_index}: unguided J/J* {row['J_over_Jstar_unguided']:.4f}, "
+                  f"rel. error {row['relative_control_error_unguided']:.3g}; guided J/J* {row['J_over_Jstar']:.4f}, "
+                  f"rel. error {row['relative_control_error']:.3g}, target loss {row['target_loss']:.3g}", file=sys.stderr, flush=True)
 
     model.fit(data, on_round=record)
     return rounds
@@ -268,14 +273,13 @@ def linear_check(system: dynamics.LinearSystem, out: Path, command: str, preset:
     energy ``J*`` are known for every task. After SEDC's initial training (round 0) and after
     each GSF round the harness plans the tasks and records, as means over tasks:
 
-    * relative control error ``‖u − u*‖ / ‖u*‖`` (Frobenius norm over the horizon),
-    * the energy ratio ``J / J*``,
-    * the re-simulated target loss,
-    * J/J* and target loss of the same model sampled without guidance (λ = 0): the model's own
-      distribution, which GSF fine-tunes towards the guided plans. With guidance, the
-      constraint projection and the final descent steps, the guided plans reach J* to a few
-      parts in 10⁴ already at round 0 on the oscillator, so GSF's progress shows in the
-      unguided column.
+    * first what the model learned, sampled without guidance (λ = 0, its own distribution, which
+      GSF fine-tunes towards the guided plans): the energy ratio ``J / J*``, the relative
+      control error ``‖u − u*‖ / ‖u*‖`` (Frobenius norm over the horizon; for ``sedc-linear``
+      this is DMD's linear mode O1 against the analytic control) and the re-simulated target loss;
+    * then the same with the method's configured guidance, labelled as guided: with the
+      toolkit's final descent steps on constraint-projected plans it reaches J* by
+      optimisation through the inverse model, whatever the model learned.
 
     Variants: ``sedc`` (O1 + O2) and ``sedc-linear`` (O1 only), both with GSF; with
     ``jobs > 1`` they train side by side in worker processes of ``threads`` torch threads
@@ -307,27 +311,113 @@ def linear_check(system: dynamics.LinearSystem, out: Path, command: str, preset:
     xs = [r["round"] for r in table["variants"][variants[0]]["rounds"]]
     series = {}
     for v in variants:
-        series[v] = [r["J_over_Jstar"] for r in table["variants"][v]["rounds"]]
-        series[f"{v}, unguided (λ = 0)"] = [r["J_over_Jstar_unguided"] for r in table["variants"][v]["rounds"]]
+        series[f"{v}, learned (λ = 0)"] = [r["J_over_Jstar_unguided"] for r in table["variants"][v]["rounds"]]
+        series[f"{v}, guided"] = [r["J_over_Jstar"] for r in table["variants"][v]["rounds"]]
     line_plot(out / "linear_check.png", xs, series,
               f"{system.name}: SEDC energy against the analytic minimum", "GSF round (0 = before fine-tuning)", "mean J / J*", logy=True)
     return table
 
 
 def linear_check_markdown(table: dict[str, Any]) -> str:
-    """Per variant and GSF round: relative control error, J/J*, energy and target loss, and J/J*
-    and target loss without guidance."""
+    """Per variant and GSF round: first what the model learned (sampled without guidance: J/J*,
+    relative control error against the analytic minimum-energy control, target loss), then the
+    same with the configured guidance, labelled as such."""
     lines = [
         f"### linear-check on {table['system']}",
         "",
         f"Command: `{table['command']}` — preset {table['preset']}, seed {table['seed']}, {table['n_tasks']} tasks, "
         f"{table['train_size']} training trajectories. Minimum-energy J* (mean): {table['min_energy']['energy']:.4g}.",
         "",
-        "| variant | GSF round | ‖u − u*‖/‖u*‖ | J/J* | energy | target loss | J/J* unguided | target loss unguided |",
+        "Learned (λ = 0: the model's own distribution, which GSF fine-tunes) and guided (the method's configured "
+        "guidance; for `sedc` it includes the final descent steps on the constraint-projected plan, which reach J* "
+        "by optimisation, not by learning):",
+        "",
+        "| variant | GSF round | learned J/J* | learned ‖u − u*‖/‖u*‖ | learned target loss | guided J/J* | guided ‖u − u*‖/‖u*‖ | guided target loss |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for v, rec in table["variants"].items():
         for r in rec["rounds"]:
-            lines.append(f"| {v} | {r['round']} | {r['relative_control_error']:.3g} | {r['J_over_Jstar']:.4f} | {r['energy']:.4g} | "
-                         f"{r['target_loss']:.3g} | {r['J_over_Jstar_unguided']:.4f} | {r['target_loss_unguided']:.3g} |")
+            lines.append(f"| {v} | {r['round']} | {r['J_over_Jstar_unguided']:.4f} | {r['relative_control_error_unguided']:.3g} | "
+                         f"{r['target_loss_unguided']:.3g} | {r['J_over_Jstar']:.4f} | {r['relative_control_error']:.3g} | "
+                         f"{r['target_loss']:.3g} |")
+    return "\n".join(lines) + "\n"
+
+
+def addition_steps() -> list[tuple[str, str]]:
+    """The additions experiment's rows: ``(label, method)`` from ``sedc-paper`` adding one of
+    `sedc.ADDITIONS` at a time, cumulatively, up to ``sedc`` (the last row, whose config is
+    ``sedc-paper`` with every addition)."""
+    import sedc
+
+    rows, done = [("sedc-paper", "sedc-paper")], []
+    for a in sedc.ADDITIONS:
+        done.append(a)
+        rows.append((f"+ {a}", "sedc" if len(done) == len(sedc.ADDITIONS) else "sedc-paper+" + "+".join(done)))
+    return rows
+
+
+def additions(system: dynamics.ControlSystem, out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0],
+              n_tasks: int | None = None, train_size: int | None = None, oracle: bool = True,
+              progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
+              budget: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What each of the toolkit's additions buys: ``sedc-paper`` (SEDC as published), then one
+    addition more per row (`addition_steps`) up to ``sedc``, all on the same data and tasks,
+    open loop (the paper's protocol); with ``oracle`` the true-model optimum's energy J* on the
+    same tasks (`classical.NonlinearMPC` open loop), so that each row reads as energy / J*.
+
+    Rows that differ only in how they sample share their initial training (`harness.run_method`);
+    each runs its own GSF rounds. Writes results.json (``rows``: label → the method's summary
+    entry, plus ``oracle``), results.md and additions.png (target loss and energy / J* per row)."""
+    steps = addition_steps()
+    methods = [m for _, m in steps] + (["oracle"] if oracle else [])
+    n_tasks = n_tasks or TASKS[preset]
+    y0, yf = system.tasks(n_tasks, seed=seeds[0])
+    size = train_size or default_train_size(system, preset)
+    comp = compare(system, methods, size, y0, yf, seeds=seeds, preset=preset, out=out, progress=progress, plots=False,
+                   jobs=jobs, threads=threads, budget=budget)
+    ms = comp.summary["methods"]
+    table: dict[str, Any] = {"experiment": "additions", "command": command, "system": system.name, "params": system.params,
+                             "preset": preset, "seeds": seeds, "n_tasks": n_tasks, "train_size": size,
+                             **({"budget": dict(budget)} if budget else {}),
+                             "rows": {label: {"method": m, **ms[m]} for label, m in steps},
+                             "oracle": ms.get("oracle")}
+    write_json(out / "results.json", table)
+    write_text(out / "results.md", additions_markdown(table))
+    labels = [label for label, _ in steps]
+    j_star = (table["oracle"] or {}).get("energy") if (table["oracle"] or {}).get("status") == "ok" else None
+    series = {"target loss": [table["rows"][k]["target_loss"] if table["rows"][k]["status"] == "ok" else np.nan for k in labels]}
+    if j_star:
+        series["energy / J*"] = [table["rows"][k]["energy"] / j_star if table["rows"][k]["status"] == "ok" else np.nan for k in labels]
+    bar_plot(out / "additions.png", labels, series, f"{system.name}: sedc-paper plus one addition at a time", "mean (log scale)")
+    return table
+
+
+def additions_markdown(table: dict[str, Any]) -> str:
+    """Row per addition: method, target loss, energy, energy / J* (the oracle's), parameters,
+    simulated trajectories, train and plan seconds, status."""
+    oracle = table.get("oracle") or {}
+    j_star = oracle.get("energy") if oracle.get("status") == "ok" else None
+    lines = [
+        f"### additions on {table['system']}",
+        "",
+        f"Command: `{table['command']}` — preset {table['preset']}, seeds {table['seeds']}, {table['n_tasks']} tasks, "
+        f"{table['train_size']} training trajectories, open loop. Each row adds one of the toolkit's additions to the "
+        "row above (`sedc.methods`); the last row is `sedc`.",
+        "",
+        "| row | method | target loss | energy | energy / J* | parameters | simulated | train s | plan s | status |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for label, s in table["rows"].items():
+        ratio = f"{s['energy'] / j_star:.3g}" if j_star and s["status"] == "ok" else "—"
+        params = f"{s['parameters']:,}" if s.get("parameters") is not None else "—"
+        lines.append(f"| {label} | `{s['method']}` | {fmt(s['target_loss'], s['target_loss_se'])} | {fmt(s['energy'], s['energy_se'])} | "
+                     f"{ratio} | {params} | {s.get('simulated_trajectories', '—')} | {s['train_seconds']:.1f}"
+                     f"{'*' if s.get('shared_training') else ''} | {s['plan_seconds']:.2f} | {s['status']} |")
+    if j_star:
+        lines += ["", f"J*: the true-model optimum's mean energy on the same tasks (`oracle`, target loss "
+                      f"{oracle['target_loss']:.3g}): {j_star:.4g}."]
+    shared = {k: s["shared_training"] for k, s in table["rows"].items() if s.get("shared_training")}
+    if shared:
+        lines += ["", "\\* initial training shared: " + "; ".join(f"{k} starts from the weights of {d}" for k, d in shared.items())
+                  + " (same initial training, own GSF rounds)."]
     return "\n".join(lines) + "\n"

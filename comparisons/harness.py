@@ -77,6 +77,45 @@ def _failure(exc: BaseException) -> str:
     return f"failed: {type(exc).__name__}: {exc}{at}"
 
 
+class SimulatorAccess:
+    """Counts a system's simulator use while active: ``with SimulatorAccess(system) as acc:``.
+
+    ``simulate`` calls add their trajectories (the batch size) to ``counts["simulate"]``,
+    ``step`` calls their transitions to ``counts["step"]``, and every ``casadi_step()`` build
+    adds one to ``counts["casadi_step"]``. The wrappers are instance attributes, removed on
+    exit; nothing else about the system changes. The harness measures every method's fit and
+    plan this way (a learned method may simulate only GSF's rollouts of its own generated
+    controls in fit, and a closed-loop plan steps its plant)."""
+
+    METHODS = ("simulate", "step", "casadi_step")
+
+    def __init__(self, system: dynamics.ControlSystem) -> None:
+        self.system = system
+        self.counts = {m: 0 for m in self.METHODS}
+
+    def __enter__(self) -> "SimulatorAccess":
+        for name in self.METHODS:
+            original = getattr(type(self.system), name)
+
+            def counted(*args: Any, _name: str = name, _f: Any = original, **kw: Any) -> Any:
+                if _name == "casadi_step":
+                    self.counts[_name] += 1
+                elif args:
+                    self.counts[_name] += int(np.shape(args[0])[0]) if np.ndim(args[0]) >= 1 else 1
+                return _f(self.system, *args, **kw)
+
+            setattr(self.system, name, counted)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for name in self.METHODS:
+            self.system.__dict__.pop(name, None)
+
+
+def _gsf_rounds(ctrl: Any) -> int:
+    return int(getattr(getattr(ctrl, "config", None), "gsf_rounds", 0) or 0)
+
+
 def run_method(
     name: str,
     system: dynamics.ControlSystem,
@@ -86,52 +125,71 @@ def run_method(
     preset: str = "cpu",
     seed: int = 0,
     controller: Any = None,
-    trained: dict[str, tuple[Any, float, str]] | None = None,
+    trained: dict[str, tuple[Any, float, str, int]] | None = None,
     budget: dict[str, Any] | None = None,
 ) -> MethodResult:
     """Build (unless ``controller`` is given), fit and plan one method; score it by
     re-simulation. Never raises for the method's own failures: they become the status.
 
-    ``trained`` shares training between methods on the same data: a controller with
-    ``training_key()`` and ``adopt(other)`` (SEDC's variants that differ only in planning,
-    e.g. ``sedc`` and ``sedc-cl``) takes the weights of an earlier method with the same key
-    instead of training again; its ``train_seconds`` are that training's, and
-    ``info["shared_training"]`` names the method that trained. A model with GSF rounds also
-    leaves its round-0 state there (`sedc.SEDC.initial_copy`, under its
-    ``initial_training_key``), so a later ``sedc-no-gsf`` takes ``sedc``'s weights from before
-    GSF (the same weights it would train: the rounds come after the initial training and draw
-    from their own generators), with the seconds up to round 0. ``budget`` goes to
-    `methods.build` (diffusion methods' config fields)."""
+    ``trained`` shares training between methods on the same data, keyed by the controllers'
+    ``training_key()`` (full training) and ``initial_training_key()`` (round 0, before GSF):
+
+    * a method whose training key is there (``sedc-cl`` after ``sedc``: they differ only in
+      how they plan) adopts those weights (``adopt``); its ``train_seconds`` are that training's;
+    * a method whose initial key is there (``sedc-no-gsf`` after ``sedc``; the additions
+      experiment's rows that differ only in how they sample) starts from that round-0 copy
+      (``fit(data, start_from=…)``) and runs only its own GSF rounds: the same weights it would
+      train from scratch (GSF draws from generators of its own); its ``train_seconds`` are the
+      donor's up to round 0 plus its own GSF time;
+    * otherwise it trains, and a model with an initial key leaves its round-0 copy
+      (``initial_copy``) under that key.
+
+    ``info["shared_training"]`` names the method whose training was taken. The simulator use
+    of ``fit`` and ``plan`` is measured (`SimulatorAccess`) and kept in
+    ``info["simulator_access"]``; ``info["simulated_trajectories"]`` is what the method's
+    weights cost in simulated trajectories (a shared training's count included). ``budget``
+    goes to `methods.build` (diffusion methods' config fields)."""
     B, T, M = y0.shape[0], system.horizon, system.control_dim
-    shared = None
+    shared, access = None, {}
     try:
         ctrl = controller if controller is not None else registry.build(name, system, preset, seed, budget)
         key = ctrl.training_key() if trained is not None and hasattr(ctrl, "training_key") else None
+        init_key = ctrl.initial_training_key() if key is not None and hasattr(ctrl, "initial_training_key") else None
         if key is not None and key in trained:
-            donor, train_seconds, shared = trained[key]
+            donor, train_seconds, shared, sims = trained[key]
             ctrl.adopt(donor)
         else:
             start = time.perf_counter()
-            if key is not None and getattr(getattr(ctrl, "config", None), "gsf_rounds", 0) > 0 and hasattr(ctrl, "initial_copy"):
-                before = ctrl.initial_training_key()
+            sims, offset = 0, 0.0
+            with SimulatorAccess(system) as acc:
+                if init_key is not None and init_key in trained:
+                    donor, offset, shared, sims = trained[init_key]
+                    ctrl.fit(data, start_from=donor)
+                elif init_key is not None:
+                    def keep_round0(r: int, model: Any) -> None:
+                        if r == 0 and init_key not in trained:
+                            label = f"{name} before its GSF rounds" if _gsf_rounds(model) else name
+                            trained[init_key] = (model.initial_copy(), time.perf_counter() - start, label, acc.counts["simulate"])
 
-                def keep_round0(r: int, model: Any) -> None:
-                    if r == 0 and before not in trained:
-                        trained[before] = (model.initial_copy(), time.perf_counter() - start, f"{name} before its GSF rounds")
-
-                ctrl.fit(data, on_round=keep_round0)
-            else:
-                ctrl.fit(data)
-            train_seconds = time.perf_counter() - start
+                    ctrl.fit(data, on_round=keep_round0)
+                else:
+                    ctrl.fit(data)
+            access["fit"] = dict(acc.counts)
+            sims += acc.counts["simulate"]
+            train_seconds = offset + time.perf_counter() - start
             if key is not None:
-                trained[key] = (ctrl, train_seconds, name)
+                trained[key] = (ctrl, train_seconds, name, sims)
         start = time.perf_counter()
-        plan = ctrl.plan(y0, yf)
+        with SimulatorAccess(system) as acc:
+            plan = ctrl.plan(y0, yf)
+        access["plan"] = dict(acc.counts)
         plan_seconds = time.perf_counter() - start
     except Exception as exc:  # a method's failure is a result, not a crash
         return MethodResult(name, _failure(exc))
     u = np.asarray(plan.u, dtype=np.float64)
     info = dict(getattr(plan, "info", {}) or {})
+    info["simulator_access"] = access
+    info["simulated_trajectories"] = int(sims)
     if shared is not None:
         info["shared_training"] = shared
     if u.shape != (B, T, M):
@@ -161,6 +219,13 @@ def summarize(results: list[MethodResult]) -> dict[str, Any]:
     shared = sorted({r.info["shared_training"] for r in results if r.info.get("shared_training")})
     if shared:
         timing["shared_training"] = ", ".join(shared)  # train_seconds are that method's training
+    sims = [r.info["simulated_trajectories"] for r in results if "simulated_trajectories" in r.info]
+    if sims:  # trajectories simulated for the weights (GSF's rollouts), the mean over seeds
+        timing["simulated_trajectories"] = float(np.mean(sims)) if len(set(sims)) > 1 else sims[0]
+        timing["simulator_access"] = results[0].info["simulator_access"]
+    params = [r.info["parameters"]["total"] for r in results if isinstance(r.info.get("parameters"), dict)]
+    if params:
+        timing["parameters"] = params[0]
     if failed:
         return {"target_loss": None, "target_loss_se": None, "energy": None, "energy_se": None, **timing, "status": failed[0].status}
     if len(results) == 1:
@@ -215,18 +280,27 @@ def fmt(mean: float | None, se: float | None) -> str:
 
 
 def markdown_table(summary: dict[str, dict[str, Any]], title: str = "") -> str:
-    """The results table: method, target loss, energy (mean ± SE), times, status."""
+    """The results table: method, target loss, energy (mean ± SE), trainable parameters,
+    trajectories simulated for the weights, times, status."""
     lines = [f"### {title}", ""] if title else []
-    lines += ["| method | target loss | energy | train s | plan s | status |", "|---|---|---|---|---|---|"]
+    lines += ["| method | target loss | energy | parameters | simulated | train s | plan s | status |",
+              "|---|---|---|---|---|---|---|---|"]
     for name, s in summary.items():
+        params = f"{s['parameters']:,}" if s.get("parameters") is not None else "—"
+        sims = f"{s['simulated_trajectories']:g}" if s.get("simulated_trajectories") is not None else "—"
         lines.append(
-            f"| {name} | {fmt(s['target_loss'], s['target_loss_se'])} | {fmt(s['energy'], s['energy_se'])} "
+            f"| {name} | {fmt(s['target_loss'], s['target_loss_se'])} | {fmt(s['energy'], s['energy_se'])} | {params} | {sims} "
             f"| {s['train_seconds']:.1f}{'*' if s.get('shared_training') else ''} | {s['plan_seconds']:.2f} | {s['status']} |"
         )
     shared = {n: s["shared_training"] for n, s in summary.items() if s.get("shared_training")}
     if shared:
         lines += ["", "\\* trained once and shared: " + "; ".join(f"{n} uses the weights of {d}" for n, d in shared.items())
-                  + " (the two differ only in how they plan, or the second stops before GSF)."]
+                  + " (they differ only in how they plan, or in how they sample after the same initial training: "
+                  "the second then runs only its own GSF rounds)."]
+    if any(s.get("simulated_trajectories") is not None for s in summary.values()):
+        lines += ["", "parameters: trainable parameters; simulated: trajectories simulated in the true system to make "
+                  "the method's weights (GSF's rollouts of its own generated controls; a closed-loop plan's plant steps "
+                  "are not counted here)."]
     return "\n".join(lines) + "\n"
 
 
@@ -291,7 +365,7 @@ def compare(
                 progress(f"[{system.name} seed {_seed}] {r.name}: {tl}train {r.train_seconds:.1f}s, plan {r.plan_seconds:.2f}s, {r.status}")
 
         if jobs == 1:
-            trained: dict[str, tuple[Any, float, str]] = {}  # models that planning-only variants share
+            trained: dict[str, tuple[Any, float, str, int]] = {}  # trainings that later methods share
             for name in names:
                 if progress:
                     progress(f"[{system.name} seed {seed}] {name} ...")
@@ -321,26 +395,26 @@ def compare(
 
 def _groups(system: dynamics.ControlSystem, names: list[str], preset: str, seed: int,
             budget: dict[str, Any] | None = None) -> list[list[str]]:
-    """Methods grouped by shared training (`run_method`'s ``training_key``, and a model's
-    ``initial_training_key`` for a later method without GSF), in first-seen order."""
+    """Methods grouped by shared training (`run_method`: the same ``training_key`` or the same
+    round-0 training, ``initial_training_key``), in first-seen order."""
     keyed: dict[str, list[str]] = {}
     groups: list[list[str]] = []
     for name in names:
         try:
             ctrl = registry.build(name, system, preset, seed, budget)
-            key = ctrl.training_key() if hasattr(ctrl, "training_key") else None
-            before = ctrl.initial_training_key() if key is not None and hasattr(ctrl, "initial_training_key") else None
+            keys = [ctrl.training_key()] if hasattr(ctrl, "training_key") else []
+            if keys and hasattr(ctrl, "initial_training_key"):
+                keys.append(ctrl.initial_training_key())
         except Exception:  # the failure is reported when the method runs
-            key = before = None
-        if key is None:
-            groups.append([name])
-        elif key in keyed:
-            keyed[key].append(name)
+            keys = []
+        group = next((keyed[k] for k in keys if k in keyed), None)
+        if group is None:
+            group = [name]
+            groups.append(group)
         else:
-            keyed[key] = [name]
-            groups.append(keyed[key])
-            if before is not None and before != key:
-                keyed.setdefault(before, keyed[key])
+            group.append(name)
+        for k in keys:
+            keyed.setdefault(k, group)
     return groups
 
 
@@ -361,7 +435,7 @@ def _run_group(system: dynamics.ControlSystem, names: list[str], data: dynamics.
                yf: np.ndarray, preset: str, seed: int, announce: str | None,
                budget: dict[str, Any] | None = None) -> list[MethodResult]:
     """Worker: the methods of one group in order, sharing their training."""
-    trained: dict[str, tuple[Any, float, str]] = {}
+    trained: dict[str, tuple[Any, float, str, int]] = {}
     out = []
     for name in names:
         if announce is not None:
@@ -376,10 +450,10 @@ def _run_parallel(system: dynamics.ControlSystem, names: list[str], data: dynami
                   budget: dict[str, Any] | None = None) -> dict[str, MethodResult]:
     """`compare`'s ``jobs > 1`` path: groups in worker processes, run-time registrations here.
     Diffusion models (the longest trainings) are submitted first."""
-    reg = registry.registry()
-    builtin = [n for n in names if reg[n].family != "extra"]
-    extra = [n for n in names if reg[n].family == "extra"]
-    groups = sorted(_groups(system, builtin, preset, seed, budget), key=lambda g: reg[g[0]].family != "diffusion")
+    family = {n: registry.lookup(n).family for n in names}
+    builtin = [n for n in names if family[n] != "extra"]
+    extra = [n for n in names if family[n] == "extra"]
+    groups = sorted(_groups(system, builtin, preset, seed, budget), key=lambda g: family[g[0]] != "diffusion")
     done: dict[str, MethodResult] = {}
     announce = f"[{system.name} seed {seed}]" if progress else None
     with worker_pool(min(jobs, max(len(groups), 1)), threads) as pool:
@@ -392,7 +466,7 @@ def _run_parallel(system: dynamics.ControlSystem, names: list[str], data: dynami
             for r in rs:
                 done[r.name] = r
                 report(r)
-    trained: dict[str, tuple[Any, float, str]] = {}
+    trained: dict[str, tuple[Any, float, str, int]] = {}
     for name in extra:
         if progress:
             progress(f"{name} ...")

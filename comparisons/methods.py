@@ -46,15 +46,25 @@ def _classical_methods() -> dict[str, Method]:
 def _sedc_methods() -> dict[str, Method]:
     import sedc
 
-    return {
-        name: Method(
-            name,
-            (lambda system, preset, seed, budget=None, _n=name: sedc.from_name(_n, system, preset=preset, seed=seed, budget=budget)),
-            (lambda system: True),
-            "diffusion",
-        )
-        for name in sedc.names()  # the SEDC configurations, then the peers with their own classes (rdm, diffphycon)
-    }
+    return {name: _diffusion_method(name) for name in sedc.names()}  # SEDC's configurations, then the peers
+
+
+def _diffusion_method(name: str) -> Method:
+    import sedc
+
+    return Method(name, (lambda system, preset, seed, budget=None, _n=name: sedc.from_name(_n, system, preset=preset, seed=seed, budget=budget)),
+                  (lambda system: True), "diffusion")
+
+
+def lookup(name: str) -> Method | None:
+    """The method ``name``: a registered one, or a composed SEDC name such as
+    ``sedc-paper+inverse+guidance`` (`sedc.from_name`); None if unknown."""
+    reg = registry()
+    if name in reg:
+        return reg[name]
+    import sedc
+
+    return _diffusion_method(name) if sedc.is_name(name) else None
 
 
 def registry() -> dict[str, Method]:
@@ -91,9 +101,11 @@ def resolve(spec: str | list[str], system: dynamics.ControlSystem) -> list[str]:
         if name == "all":
             out += [n for n, m in reg.items() if m.family != "extra" and m.applies(system) and n not in out]
             continue
-        if name not in reg:
-            raise ValueError(f"unknown method {name!r}; expected 'all' or one of {', '.join(reg)}")
-        if not reg[name].applies(system):
+        method = lookup(name)
+        if method is None:
+            raise ValueError(f"unknown method {name!r}; expected 'all' or one of {', '.join(reg)} "
+                             "(or sedc-paper+<addition>+…, see sedc.methods)")
+        if not method.applies(system):
             raise ValueError(f"method {name!r} does not apply to system {system.name!r}")
         if name not in out:
             out.append(name)
@@ -105,9 +117,9 @@ def build(name: str, system: dynamics.ControlSystem, preset: str = "cpu", seed: 
     """The controller for method ``name`` on ``system``. ``budget``: `sedc.SEDCConfig` fields
     that replace the preset's in every diffusion method (`sedc.from_name`); the classical and
     extra methods ignore it."""
-    reg = registry()
-    if name not in reg:
-        raise ValueError(f"unknown method {name!r}; expected one of {', '.join(reg)}")
-    if budget and reg[name].family == "diffusion":
-        return reg[name].factory(system, preset, seed, budget=budget)
-    return reg[name].factory(system, preset, seed)
+    method = lookup(name)
+    if method is None:
+        raise ValueError(f"unknown method {name!r}; expected one of {', '.join(registry())}")
+    if budget and method.family == "diffusion":
+        return method.factory(system, preset, seed, budget=budget)
+    return method.factory(system, preset, seed)

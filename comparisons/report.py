@@ -49,10 +49,12 @@ from . import experiments, paper
 from . import methods as registry
 from .harness import compare, fmt, markdown_table, worker_pool, write_json, write_text
 
-SECTIONS = ("main", "sweep", "ablate", "dmd-gamma", "dmd-order", "rank-deficient", "nonaffine", "noise", "linear-check")
+SECTIONS = ("main", "additions", "sweep", "ablate", "dmd-gamma", "dmd-order", "rank-deficient", "nonaffine", "noise", "linear-check")
 MAIN_SYSTEMS = ("pendulum", "kuramoto", "burgers", "swing39")
 ABLATE_SYSTEMS = ("burgers", "kuramoto", "pendulum")
 NOISE_SYSTEMS = ("kuramoto", "burgers")
+#: Systems of the additions experiment (sedc-paper to sedc, one addition at a time).
+ADDITIONS_SYSTEMS = ("kuramoto", "pendulum", "swing39", "burgers")
 #: Methods of the main comparison: the paper's main table; SEDC's closed-loop execution (the
 #: same model: RDM and PID act on the measured state, so SEDC is compared in both executions);
 #: then the true-model NMPC and oracle (the MPC table and the summary's energy ratio). Those
@@ -62,7 +64,8 @@ MAIN_METHODS = ("pid", "bppo", "bc", "decision-diffuser", "rdm", "diffphycon", "
 #: (the burgers oracle takes ~2.5 min per task on one core).
 #: The LEAN ablations and noise study plan every model on 20 tasks (planning a burgers model
 #: takes ~2.2 s per task on one core, ten models a unit).
-TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 6, "ablate-burgers": 20, "noise-burgers": 20, "ablate-pendulum": 20}}
+TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 6, "ablate-burgers": 20, "noise-burgers": 20, "ablate-pendulum": 20,
+                                           "additions-burgers": 10, "additions-pendulum": 20}}
 #: Main-table methods a preset leaves out of a unit: on the 39-bus grid the true-model NMPC
 #: takes 15.5 min for 50 tasks on one core (IPOPT re-solves the shrinking-horizon problem at
 #: every step), the longest single method of the report, and the paper's MPC table has no swing
@@ -91,6 +94,8 @@ BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
                                "noise-kuramoto", "rank-deficient", "nonaffine")},
         "linear-check": LINEAR,
         **{u: LEAN for u in ("main-pendulum", "main-burgers", "ablate-pendulum", "ablate-burgers", "noise-burgers")},
+        **{f"additions-{n}": REDUCED for n in ("kuramoto", "swing39")},
+        **{f"additions-{n}": LEAN for n in ("pendulum", "burgers")},
     },
 }
 #: Source folders whose files enter `code_version` (the report's own text and the paper's
@@ -331,6 +336,19 @@ def _noise_unit(name: str) -> Unit:
     return Unit(unit, "noise", run, render, lambda table, folder: _grid_medians(table, folder))
 
 
+def _additions_unit(name: str) -> Unit:
+    unit = f"additions-{name}"
+
+    def run(ctx: Context) -> dict[str, Any]:
+        return experiments.additions(dynamics.make(name), ctx.out / unit,
+                                     f"python -m comparisons additions --system {name} {ctx.common(unit)}", **ctx.kw(unit))
+
+    def findings(table: dict[str, Any], folder: Path) -> str:
+        return _medians(folder, [s["method"] for s in table["rows"].values()])
+
+    return Unit(unit, "additions", run, lambda t: experiments.additions_markdown(t), findings)
+
+
 def _sweep_run(ctx: Context) -> dict[str, Any]:
     return experiments.sweep(dynamics.make("kuramoto"), ["sedc"], ctx.out / "sweep",
                              f"python -m comparisons sweep --system kuramoto {ctx.common('sweep')}", **ctx.kw("sweep"))
@@ -409,6 +427,7 @@ def _linear_render(table: dict[str, Any]) -> str:
 
 UNITS: tuple[Unit, ...] = (
     *(_main_unit(n) for n in MAIN_SYSTEMS),
+    *(_additions_unit(n) for n in ADDITIONS_SYSTEMS),
     Unit("sweep", "sweep", _sweep_run, lambda t: "## Sample efficiency (kuramoto)\n\n" + experiments.grid_markdown(t), _grid_medians),
     *(_ablate_unit(n) for n in ABLATE_SYSTEMS),
     Unit("dmd-gamma", "dmd-gamma", _gamma_run, lambda t: "## DMD and coupling γ (kuramoto)\n\n" + _gamma_render(t), _grid_medians),
@@ -420,7 +439,8 @@ UNITS: tuple[Unit, ...] = (
     *(_noise_unit(n) for n in NOISE_SYSTEMS),
     Unit("linear-check", "linear-check", _linear_run, _linear_render),
 )
-SECTION_TITLES = {"main": "## Main comparison", "ablate": "## Ablation", "noise": "## Observation noise on training states"}
+SECTION_TITLES = {"main": "## Main comparison", "additions": "## SEDC as published, then the toolkit's additions one at a time",
+                  "ablate": "## Ablation", "noise": "## Observation noise on training states"}
 
 
 def select_units(names: tuple[str, ...]) -> list[Unit]:

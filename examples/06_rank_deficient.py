@@ -24,8 +24,9 @@
 # only `u1 + u2`, least squares learns the conditional mean `E[u | u1 + u2 = s] = (s/2, s/2)`:
 # the least-norm split, without being told, on true transitions. On generated states the
 # network part of the inverse model still leaks some null-space control, so SEDC also drops
-# the control directions the plant cannot see (`least_norm`, on by default: the input
-# Jacobian's null space, here `n`); the run shows DSD with and without it. Joint diffusion of
+# the control directions the plant cannot see (`least_norm`, on by default: the null space of
+# the one-step input map that the training data show, here `n`); the run shows DSD with and
+# without it. Joint diffusion of
 # `[y, u]` (`dsd=False`) instead samples the whole control distribution, null-space part
 # included.
 #
@@ -136,7 +137,7 @@ for label, switches in VARIANTS:
     runs[label] = {"u": plan.u, "ev": ev, "fit_seconds": fit_s}
     extra = ""
     if dsd and switches.get("least_norm", True):
-        print(f"{label}: control null space the plant cannot see, from the input Jacobian: {model.control_null_space()[:, 0].round(4)}")
+        print(f"{label}: control null space the plant cannot see, read from the training data: {model.control_null_space()[:, 0].round(4)}")
     if dsd:
         h = model.history["train"]
         extra = (f"; inverse model RMSE on true transitions {h['inverse_control_rmse']:.3f}, "

@@ -9,11 +9,11 @@ them, and the inverse model, trained on consistent transitions only, turns a vio
 control the plant cannot follow (the plan ends at the target, the plant does not) or into a
 large one.
 
-`TransitionConstraints.fit` learns the constraints from the training transitions in
-standardized state coordinates ``x``: least squares ``x_{t+1} ≈ A x_t + b`` (controls left
-out), then the residual covariance ``R = Cov(x_{t+1} − A x_t − b)``; its ``c`` eigenvectors of
-smallest eigenvalue, ``V (N, c)``, are the directions the random controls of the data did not
-move. The constraints on a plan ``x_0 … x_T`` are
+`sedc.actuation.ActuationStructure.estimate` learns the constraints from the training
+transitions in standardized state coordinates ``x``: least squares ``x_{t+1} ≈ A x_t + b``
+(controls left out), then the residual covariance ``R = Cov(x_{t+1} − A x_t − b)``; its ``c``
+eigenvectors of smallest eigenvalue, ``V (N, c)``, are the directions the random controls of the
+data did not move. The constraints on a plan ``x_0 … x_T`` are
 
     Vᵀ (x_{t+1} − A x_t − b) = 0,   t = 0 … T−1,
 
@@ -64,23 +64,6 @@ class TransitionConstraints:
                 G[t * c:(t + 1) * c, (t - 1) * N:t * N] = -VA
         Gn = G.numpy()
         self.K = torch.from_numpy(Gn.T @ np.linalg.pinv(Gn @ Gn.T, rcond=1e-10)).float()  # ((T-1) N, T c)
-
-    @staticmethod
-    def fit(x: torch.Tensor, count: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(A, b, V)`` from standardized trajectories ``x (n, T+1, N)``: least squares of
-        ``x_{t+1}`` on ``[x_t, 1]`` over every transition, then the ``count`` eigenvectors of the
-        residual covariance with the smallest eigenvalues (float64)."""
-        N = x.shape[-1]
-        X0 = x[:, :-1].reshape(-1, N).double().cpu().numpy()
-        X1 = x[:, 1:].reshape(-1, N).double().cpu().numpy()
-        D = np.concatenate([X0, np.ones_like(X0[:, :1])], axis=1)
-        # normal equations through one LU solve: bit-for-bit reproducible, where torch's
-        # least-squares driver is not from call to call
-        sol = np.linalg.solve(D.T @ D + 1e-12 * np.trace(D.T @ D) * np.eye(N + 1), D.T @ X1)  # (N+1, N)
-        A, b = sol[:N].T, sol[N]
-        res = X1 - X0 @ A.T - b
-        _, vecs = np.linalg.eigh(np.cov(res.T).reshape(N, N))
-        return torch.from_numpy(A.copy()), torch.from_numpy(b.copy()), torch.from_numpy(vecs[:, :count].copy())
 
     def residual(self, x: torch.Tensor) -> torch.Tensor:
         """``Vᵀ(x_{t+1} − A x_t − b)`` of plans ``x (B, T+1, N)``: ``(B, T, c)``."""

@@ -27,13 +27,17 @@ from torch import nn
 from .unet import TemporalUNet
 
 
-def dmd_width(state_dim: int, channels: int, requested: int = 0, o2_budget: int = 1024) -> int:
-    """Width ``c`` of ``y_c``: ``requested`` if positive, else
-    ``min(2N, 8, floor(sqrt(o2_budget / D)))`` (at least 1), which bounds O2's output
-    channels ``D c²`` by ``o2_budget`` (kuramoto D = 8: c = 8; burgers D = 128: c = 2)."""
-    if requested > 0:
-        return int(requested)
-    return max(1, min(2 * state_dim, 8, int(math.isqrt(max(o2_budget // channels, 1)))))
+def dmd_width(state_dim: int, channels: int, requested: int | str = 0, o2_budget: int = 1024) -> int:
+    """Width ``c`` of ``y_c``: ``requested`` if a positive int; ``"N"`` (the paper's condition
+    embedding of width N): ``min(N, floor(sqrt(o2_budget / D)))``; 0: the toolkit's
+    ``min(2N, 8, floor(sqrt(o2_budget / D)))``. Both automatic rules are at least 1 and bound O2's
+    output channels ``D c²`` by ``o2_budget`` (kuramoto D = 8: c = 8; burgers D = 128: c = 2)."""
+    bound = int(math.isqrt(max(o2_budget // channels, 1)))
+    if requested == "N":
+        return max(1, min(state_dim, bound))
+    if isinstance(requested, int) and requested > 0:
+        return requested
+    return max(1, min(2 * state_dim, 8, bound))
 
 
 class DMDDenoiser(nn.Module):
@@ -47,18 +51,20 @@ class DMDDenoiser(nn.Module):
         ``N``; the condition ``[y0, yf]`` has ``2N`` entries.
     width : int
         ``c``, the width of ``y_c``.
-    base, kernel : int
-        U-Net sizes.
+    base, kernel, time_embedding : int
+        U-Net sizes (`TemporalUNet`).
     linear_only : bool
         Return O1 alone (O2's U-Net is then not built).
     """
 
-    def __init__(self, channels: int, state_dim: int, width: int, base: int, kernel: int, linear_only: bool = False) -> None:
+    def __init__(self, channels: int, state_dim: int, width: int, base: int, kernel: int, linear_only: bool = False,
+                 time_embedding: int = 0) -> None:
         super().__init__()
         self.D, self.c, self.linear_only = channels, width, linear_only
         self.f_c = nn.Linear(2 * state_dim, width, bias=False)
-        self.unet1 = TemporalUNet(channels, channels * width, base, kernel)
-        self.unet2 = None if linear_only else TemporalUNet(channels + channels * width, channels * width * width, base, kernel)
+        self.unet1 = TemporalUNet(channels, channels * width, base, kernel, time_embedding=time_embedding)
+        self.unet2 = None if linear_only else TemporalUNet(channels + channels * width, channels * width * width, base, kernel,
+                                                           time_embedding=time_embedding)
 
     def modes(self, x: torch.Tensor, k: torch.Tensor, y_c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """``(O1, O2)`` for a given ``y_c`` (B, c); O2 is None with ``linear_only``."""
@@ -80,9 +86,11 @@ class DMDDenoiser(nn.Module):
 class SingleDenoiser(nn.Module):
     """One temporal U-Net ``x̂0 = UNet(x^k, k | [y0, yf])`` (the "w/o DMD" denoiser)."""
 
-    def __init__(self, channels: int, state_dim: int, base: int, kernel: int) -> None:
+    def __init__(self, channels: int, state_dim: int, base: int, kernel: int, time_embedding: int = 0,
+                 cond_hidden: int = 0) -> None:
         super().__init__()
-        self.unet = TemporalUNet(channels, channels, base, kernel, cond_dim=2 * state_dim)
+        self.unet = TemporalUNet(channels, channels, base, kernel, cond_dim=2 * state_dim, time_embedding=time_embedding,
+                                 cond_hidden=cond_hidden)
 
     def forward(self, x: torch.Tensor, k: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         """``x̂0``: ``x^k (B, L, D)``, ``k (B,)``, ``cond (B, 2N) -> (B, L, D)``."""

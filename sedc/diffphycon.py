@@ -60,10 +60,11 @@ import torch
 import dynamics
 from dynamics import Trajectories
 
-from .config import to_json_text
+from .config import resolve_size
 from .denoiser import SingleDenoiser
 from .model import SEDC
 from .rdm import _derived_seed, _split_overrides
+from .training import optimise
 
 #: The two weight schedules η_k of the prior term.
 PRIOR_SCHEDULES = ("sigmoid-flip", "constant")
@@ -145,12 +146,20 @@ class DiffPhyCon(SEDC):
         self.dpc = DiffPhyConConfig(**mine)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(_derived_seed(self.seed, 31))
-            self.prior = SingleDenoiser(self.M, self.N, self.config.unet_base, self.config.unet_kernel).to(self.device)
+            cfg = self.config
+            self.prior = SingleDenoiser(self.M, self.N, self.unet_base, cfg.unet_kernel, cfg.time_embedding,
+                                        resolve_size(cfg.cond_embedding, self.N, self.channels)).to(self.device)
+
+    METHOD_TAG = "diffphycon"
+
+    def modules(self) -> list[torch.nn.Module]:
+        """The joint model and the prior."""
+        return [*super().modules(), self.prior]
 
     def num_parameters(self) -> dict[str, int]:
         """Trainable parameters: ``{"denoiser", "prior", "inverse", "total"}``."""
         base = super().num_parameters()
-        prior = sum(p.numel() for p in self.prior.parameters())
+        prior = sum(p.numel() for p in self.prior.parameters() if p.requires_grad)
         return {"denoiser": base["denoiser"], "prior": prior, "inverse": base["inverse"], "total": base["total"] + prior}
 
     # ------------------------------------------------------------------ training
@@ -176,10 +185,10 @@ class DiffPhyCon(SEDC):
 
         def pick(g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
             idx = torch.randint(0, len(train), (B,), generator=g, device=self.device).cpu().numpy()
-            return self._batch(train, idx)
+            return self.batch(train, idx)
 
-        out = self._optimise(pick, cfg.train_steps, cfg.learning_rate, gen, f"DiffPhyCon prior {self.system.name}",
-                             losses=self._prior_losses, params=list(self.prior.parameters()))
+        out = optimise(self, pick, cfg.train_steps, cfg.learning_rate, gen, f"DiffPhyCon prior {self.system.name}",
+                       losses=self._prior_losses, params=list(self.prior.parameters()), schedule=cfg.lr_schedule)
         self.history["prior"] = {"steps": out["steps"], "val_loss": self._prior_validation(val),
                                  "seconds": time.perf_counter() - t0}
         self.history["fit_seconds"] = self.history.get("fit_seconds", 0.0) + time.perf_counter() - t0
@@ -190,8 +199,8 @@ class DiffPhyCon(SEDC):
         gen = torch.Generator(device=self.device).manual_seed(_derived_seed(self.seed, 33))
         val = val[: min(len(val), 1024)]
         with torch.no_grad():
-            y, u = self._batch(val, np.arange(len(val)))
-            k, noise = self._draw(gen, len(val))
+            y, u = self.batch(val, np.arange(len(val)))
+            k, noise = self.draw(gen, len(val))
             return float(self._prior_losses(y, u, k, noise)[0])
 
     # ------------------------------------------------------------------ sampling
@@ -215,17 +224,18 @@ class DiffPhyCon(SEDC):
         return denoise
 
     # ------------------------------------------------------------------ shared training, save / load
-    def _state(self) -> dict[str, torch.Tensor]:
-        return {**super()._state(), **{f"prior.{k}": v for k, v in self.prior.state_dict().items()}}
+    def state(self) -> dict[str, torch.Tensor]:
+        """`SEDC.state` plus the prior's weights (``"prior.…"``)."""
+        return {**super().state(), **{f"prior.{k}": v for k, v in self.prior.state_dict().items()}}
 
-    def _restore(self, state: dict[str, torch.Tensor]) -> None:
-        super()._restore(state)
+    def restore(self, state: dict[str, torch.Tensor]) -> None:
+        """Load weights written by `state`."""
+        super().restore(state)
         self.prior.load_state_dict({k[6:]: v for k, v in state.items() if k.startswith("prior.")})
 
-    def training_key(self) -> str:
-        """`SEDC.training_key` plus the method (β and η only change sampling, so a β sweep may
-        share one training)."""
-        return to_json_text({"method": "diffphycon", "sedc": json.loads(super().training_key())})
+    def _key_extras(self) -> dict[str, Any]:
+        """The method (β and η only change sampling, so a β sweep may share one training)."""
+        return {"method": "diffphycon"}
 
     def adopt(self, other: "SEDC") -> "DiffPhyCon":
         """Take the joint and prior weights, statistics and history of a fitted DiffPhyCon with
@@ -235,20 +245,11 @@ class DiffPhyCon(SEDC):
         return super().adopt(other)
 
     def _meta(self) -> dict[str, Any]:
-        return {**super()._meta(), "method": "diffphycon", "diffphycon": self.dpc.to_json()}
+        return {**super()._meta(), "diffphycon": self.dpc.to_json()}
 
     @classmethod
-    def load(cls, folder: Any, system: dynamics.ControlSystem | None = None) -> "DiffPhyCon":
-        """Rebuild a DiffPhyCon written by `save` (`SEDC.save`'s folder, the prior's weights
-        among the tensors, β and η in config.json); a folder of another method raises ValueError."""
-        cfg_path = Path(folder) / "config.json"
-        if cfg_path.exists():
-            meta = json.loads(cfg_path.read_text())
-            if meta.get("method") != "diffphycon":
-                raise ValueError(f"{cfg_path} holds method {meta.get('method', 'sedc')!r}; expected 'diffphycon'")
-        model = super().load(folder, system)
-        model.dpc = DiffPhyConConfig.from_json(json.loads(cfg_path.read_text())["diffphycon"])
-        return model
+    def _from_meta(cls, system: dynamics.ControlSystem, meta: dict[str, Any]) -> "DiffPhyCon":
+        return cls(system, preset=meta["preset"], seed=meta["seed"], **meta["config"], **meta["diffphycon"])
 
     def __repr__(self) -> str:
         return f"DiffPhyCon({self.system.name}, preset={self.preset!r}, seed={self.seed}, {self.dpc})"

@@ -1,6 +1,15 @@
-"""Inverse dynamics model ``u_t = f_φ(y_t, y_{t+1})``, autoregressive over control components.
+"""Inverse dynamics models ``u_t = f_φ(y_t, y_{t+1})`` (`SEDCConfig.inverse_model`).
 
-Features of a transition (all computed in physical units, then standardized with statistics of
+* ``"ar-mlp"``, the seed paper's: an MLP autoregressive over control components (ReLU, 64
+  hidden units in the paper) on the standardized pair ``(y_t, y_{t+1})`` (`pair_features`),
+  `InverseDynamics` with ``closed_form=False``.
+* ``"features"``, the toolkit's: the same autoregressive network on transition features (below),
+  plus a closed-form least-squares part (`InverseDynamics.fit_linear`), trained on after the
+  joint training for ``inverse_steps`` more steps.
+* ``"field-conv"``: a translation-equivariant convolution over the grid of a 1-D field system
+  (`FieldInverseDynamics`).
+
+Transition features of ``"features"`` (all computed in physical units, then standardized with statistics of
 the training transitions stored in the model):
 
 * every component i: the difference quotient ``(y_{t+1}[i] − y_t[i]) / dt``;
@@ -13,7 +22,8 @@ the training transitions stored in the model):
   linear in these features; with more angles the pairs are left out (their number grows as
   N²) and the network learns the coupling from the single-angle features alone.
 
-Architecture: ``u = L x + w(h) + g(h, u_{<m})`` on the standardized features ``x``, where
+Architecture: ``u = L x + w(h) + g(h, u_{<m})`` on the standardized features ``x`` (``L x``
+only with ``closed_form=True``), where
 
 * ``L x`` is a linear map fitted in closed form by ridge least squares on the training
   transitions (`InverseDynamics.fit_linear`) and then frozen. For a linear system this alone
@@ -52,6 +62,11 @@ def feature_dim(state_dim: int, angular: tuple[int, ...]) -> int:
     (``|A|(|A|−1)/2`` for ``2 ≤ |A| ≤ MAX_PAIRWISE``, else 0)."""
     a = len(tuple(angular))
     return 2 * state_dim + 3 * a + 4 * _pairs(a)
+
+
+def pair_features(y_t: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
+    """The paper's inverse-model input, the pair ``[y_t, y_{t+1}]``: ``(…, N), (…, N) -> (…, 2N)``."""
+    return torch.cat([y_t, y_next], dim=-1)
 
 
 def transition_features(y_t: torch.Tensor, y_next: torch.Tensor, angular: tuple[int, ...], dt: float) -> torch.Tensor:
@@ -94,15 +109,21 @@ class InverseDynamics(nn.Module):
         ``M``.
     hidden, layers : int
         Width and depth of the ReLU trunk.
+    closed_form : bool
+        With the linear part ``L x`` fitted by `fit_linear` (the toolkit's ``"features"``
+        model); False is the plain autoregressive MLP (the paper's ``"ar-mlp"``).
     """
 
-    def __init__(self, feature_dim: int, control_dim: int, hidden: int = 256, layers: int = 3) -> None:
+    def __init__(self, feature_dim: int, control_dim: int, hidden: int = 256, layers: int = 3,
+                 closed_form: bool = True) -> None:
         super().__init__()
         self.M = control_dim
-        self.linear = nn.Linear(feature_dim, control_dim)
-        self.linear.requires_grad_(False)  # fitted in closed form by `fit_linear`
-        nn.init.zeros_(self.linear.weight)
-        nn.init.zeros_(self.linear.bias)
+        self.linear: nn.Linear | None = None
+        if closed_form:
+            self.linear = nn.Linear(feature_dim, control_dim)
+            self.linear.requires_grad_(False)  # fitted in closed form by `fit_linear`
+            nn.init.zeros_(self.linear.weight)
+            nn.init.zeros_(self.linear.bias)
         mods: list[nn.Module] = []
         c = feature_dim
         for _ in range(layers):
@@ -127,7 +148,7 @@ class InverseDynamics(nn.Module):
 
     @torch.no_grad()
     def fit_linear(self, feats: torch.Tensor, u: torch.Tensor, ridge: float | None = None,
-                   holdout: float = 0.2, rcond: float = RCOND) -> float:
+                   holdout: float = 0.2, rcond: float = RCOND) -> float | None:
         """Set ``L x + b`` to the truncated ridge least-squares fit of ``u (n, M)`` on ``feats
         (n, F)``, in float64 on centred data (the bias is not penalised)::
 
@@ -140,7 +161,10 @@ class InverseDynamics(nn.Module):
         (slightly inconsistent) states into huge controls. ``ridge=None`` chooses ρ from
         ``RIDGES`` by the mean squared error on the last ``holdout`` share of the rows (callers
         pass transitions trajectory by trajectory, so this holds out whole trajectories), then
-        refits on every row. Returns the fit's RMS residual (standardized units) on all rows."""
+        refits on every row. Returns the fit's RMS residual (standardized units) on all rows;
+        None (nothing fitted) for a model built with ``closed_form=False``."""
+        if self.linear is None:
+            return None
         X, Y = feats.double(), u.double()
 
         def solver(A: torch.Tensor, B: torch.Tensor):
@@ -174,8 +198,12 @@ class InverseDynamics(nn.Module):
         self.linear.bias.copy_(b.to(self.linear.bias.dtype))
         return float(((X @ W + b - Y) ** 2).mean().sqrt())
 
+    def _base(self, x: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        out = self.head(h)
+        return out if self.linear is None else out + self.linear(x)
+
     def _out(self, x: torch.Tensor, h: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        out = self.linear(x) + self.head(h)
+        out = self._base(x, h)
         if self.ar1 is not None:
             out = out + self.ar2(F.relu(self.ar1(torch.cat([h, u], dim=-1))))
         return out
@@ -191,7 +219,7 @@ class InverseDynamics(nn.Module):
         component m is filled (the mask zeroes what m may not see), so it is built up by one
         rank-one update per component: O(M · hidden) work per row instead of O(M² · hidden)."""
         h = self.trunk(feats)
-        base = self.linear(feats) + self.head(h)
+        base = self._base(feats, h)
         if self.ar1 is None:
             return base
         W = self.ar1.weight * self.ar1.mask
@@ -213,17 +241,18 @@ class InverseDynamics(nn.Module):
 FIELD_DILATIONS = (1, 2, 4, 8, 16, 1, 2, 4, 8, 16)
 
 
-def resolve_inverse_arch(arch: str, system: object) -> str:
-    """``"mlp"`` or ``"conv"`` for the config's ``inverse_arch``: ``"auto"`` is ``"conv"`` for a
-    1-D field system (``system.field`` with as many controls as grid points), else ``"mlp"``;
-    ``"conv"`` for a system that is no such field raises ValueError."""
+def resolve_inverse_model(name: str, system: object) -> str:
+    """``"ar-mlp"``, ``"features"`` or ``"field-conv"`` for the config's ``inverse_model``:
+    ``"auto"`` is ``"field-conv"`` for a 1-D field system (``system.field`` with as many
+    controls as grid points), else ``"features"``; ``"field-conv"`` for a system that is no such
+    field raises ValueError."""
     is_field = bool(getattr(system, "field", False)) and getattr(system, "control_dim", None) == getattr(system, "state_dim", None)
-    if arch == "auto":
-        return "conv" if is_field else "mlp"
-    if arch == "conv" and not is_field:
-        raise ValueError(f"inverse_arch='conv' needs a 1-D field system (system.field and control_dim == state_dim); "
-                         f"{getattr(system, 'name', system)!r} is not one: use 'mlp' or 'auto'")
-    return arch
+    if name == "auto":
+        return "field-conv" if is_field else "features"
+    if name == "field-conv" and not is_field:
+        raise ValueError(f"inverse_model='field-conv' needs a 1-D field system (system.field and control_dim == state_dim); "
+                         f"{getattr(system, 'name', system)!r} is not one: use 'features', 'ar-mlp' or 'auto'")
+    return name
 
 
 def field_features(y_t: torch.Tensor, y_next: torch.Tensor, dt: float) -> torch.Tensor:
@@ -249,7 +278,7 @@ class FieldInverseDynamics(nn.Module):
     2N → N map from whole transitions (burgers, preset cpu, 2000 training trajectories,
     `python bench/sedc.py burgers`: control RMSE 0.036 on held-out true trajectories and
     their open-loop target loss 2.5e-5, against 0.83 and 1.2e-2 for the MLP with
-    `--set inverse_arch="mlp"`; the controls have RMS 0.76). The autoregressive
+    `--set inverse_model="features"`; the controls have RMS 0.76). The autoregressive
     order over grid points adds nothing when, as for burgers, every point has its own
     control; the model is not autoregressive.
 

@@ -9,9 +9,11 @@ Zhou et al. 2024), on the decision diffuser, with the shared face.
 The planner (RDM's choice, Sec. 3 of the paper: a Decision Diffuser) is `sedc.SEDC` with
 ``dsd=True, dmd=False, gsf_rounds=0``: a temporal U-Net diffuses the T+1 standardized states
 x = (y_0, …, y_T), start and target inpainted, with SEDC's energy guidance; the inverse model
-f_φ(y_t, y_{t+1}) gives the controls. Training is offline: `fit` never calls the simulator (the
-inverse model's error is reported as a control RMSE only, without SEDC's simulated open-loop
-target loss).
+f_φ(y_t, y_{t+1}) gives the controls. Training is offline: `fit` never calls the simulator.
+Like every diffusion peer it comes in two forms (`sedc.METHODS`): ``rdm`` as the seed paper ran
+it (the paper's inverse model, guidance and sizes) and ``rdm-toolkit`` with the toolkit's
+planner (inverse model, guidance form and least-norm controls of ``sedc``; never the constraint
+projection, see `RDM._projection`).
 
 Execution, step by step in the plant the controller was built with (``system.step``; `plan`
 takes ``plant=`` to run another one, e.g. a perturbed copy):
@@ -81,7 +83,8 @@ from dynamics.metrics import energy, target_loss
 
 from .config import field_names, to_json_text
 from .diffusion import p_sample_loop
-from .model import SEDC, _to_numpy
+from .execution import ClosedLoop, check_tasks
+from .model import SEDC
 
 
 @dataclass(frozen=True)
@@ -188,11 +191,7 @@ class RDM(SEDC):
         that is not fully actuated, no final guidance steps either)."""
         return None
 
-    def control_null_space(self) -> None:
-        """None: RDM learns offline from the data alone, and `SEDC.control_null_space` would
-        probe the simulator's input Jacobian (during fit, for the calibration plans), so RDM
-        applies its inverse model's controls as they are (``least_norm`` has no effect)."""
-        return None
+    METHOD_TAG = "rdm"
 
     def __init__(self, system: dynamics.ControlSystem, preset: str = "cpu", seed: int = 0, **overrides: Any) -> None:
         base, mine = _split_overrides(overrides, RDM_FIELDS, _FIXED, "RDM")
@@ -202,15 +201,6 @@ class RDM(SEDC):
         self._noise_cache: torch.Tensor | None = None
 
     # ------------------------------------------------------------------ training (offline)
-    def inverse_error(self, data: Trajectories) -> dict[str, float]:
-        """``inverse_control_rmse``, RMS of f_φ(y_t, y_{t+1}) − u_t on true trajectories (the
-        simulated open-loop target loss of `SEDC.inverse_error` is left out: RDM trains offline)."""
-        data = data[: min(len(data), 1000)]
-        with torch.no_grad():
-            y = torch.as_tensor(data.y, dtype=torch.float32, device=self.device)
-            u_hat = self._inverse(y[:, :-1], y[:, 1:]).double().cpu().numpy()
-        return {"inverse_control_rmse": float(np.sqrt(np.mean((u_hat - data.u) ** 2)))}
-
     def fit(self, data: Trajectories, on_round: Callable[[int, "SEDC"], None] | None = None) -> "RDM":
         """Train the decision diffuser and inverse model (`SEDC.fit`, no GSF, no simulator),
         then calibrate the replanning thresholds on the held-out split (`calibrate`). Returns ``self``."""
@@ -301,11 +291,7 @@ class RDM(SEDC):
         ``spliced`` (the measured states) and the target inpainted at every step; from x^K
         (``start_step=None``, from scratch) or from ``spliced`` noised to ``start_step``."""
         gen = torch.Generator(device=self.device).manual_seed(seed)
-        J_data = float(self.stats["data_energy"][0])
-
-        def cost(x0_hat: torch.Tensor) -> torch.Tensor:
-            return energy(self._controls(x0_hat), self.system.dt, self.system.dx) / J_data
-
+        cost = self.guidance_cost()
         out = []
         self.denoiser.eval()
         for s in range(0, spliced.shape[0], self.config.plan_batch):
@@ -321,7 +307,7 @@ class RDM(SEDC):
             out.append(p_sample_loop(
                 denoise=self._denoise_fn(cond), schedule=self.schedule, shape=tuple(known.shape), generator=gen,
                 condition=condition, cost=cost, guidance_scale=guidance_scale, guidance_steps=self.config.guidance_steps,
-                final_guidance_steps=self.final_guidance_steps,
+                final_guidance_steps=self.final_guidance_steps, guidance=self.config.guidance,
                 device=self.device, init=None if start_step is None else known, start_step=start_step,
             ))
         self.denoiser.train()
@@ -352,21 +338,19 @@ class RDM(SEDC):
             nothing was left to replan), ``thresholds``, ``y_executed`` (B, T+1, N) the measured
             states, ``target_loss`` and ``energy`` per task (in the plant), ``status`` per task
             (``"ok"``, or a sentence when the plant state became non-finite or the inverse model
-            gave a non-finite control: that task then gets u = 0 for the remaining steps and
-            NaN states), ``guidance_scale``, timings in seconds, the training ``history``.
+            gave a non-finite control: `sedc.execution.ClosedLoop` then freezes the task and
+            applies u = 0 from there on), ``guidance_scale``, timings in seconds, the training
+            ``history``, ``simulated_trajectories`` (0: RDM trains offline), ``parameters``.
         """
         if not self.fitted or self.calibration is None:
             raise ValueError("RDM.plan needs a trained model: call fit(data) or RDM.load(folder) first")
         lam = self.config.guidance_scale if guidance_scale is None else float(guidance_scale)
-        if not lam >= 0:
-            raise ValueError(f"guidance_scale must be >= 0; got {guidance_scale!r}")
+        if not lam >= 0 or not np.isfinite(lam):
+            raise ValueError(f"guidance_scale must be a finite number >= 0; got {guidance_scale!r}")
         plant = self.system if plant is None else plant
         if not isinstance(plant, dynamics.ControlSystem) or (plant.state_dim, plant.control_dim, plant.horizon) != (self.N, self.M, self.T):
             raise ValueError(f"plant must be a dynamics.ControlSystem with (N, M, T) = {(self.N, self.M, self.T)}; got {plant!r}")
-        y0 = self.system.check_states(_to_numpy(y0, "y0"), "y0")
-        yf = self.system.check_states(_to_numpy(yf, "yf"), "yf")
-        if yf.shape[0] != y0.shape[0]:
-            raise ValueError(f"yf has batch size {yf.shape[0]} but y0 has batch size {y0.shape[0]}")
+        y0, yf = check_tasks(self.system, y0, yf)
         B, T = y0.shape[0], self.T
         seed = self.seed + 1 if seed is None else int(seed)
         thr_replan, thr_context = self.calibration["threshold_replan"], self.calibration["threshold_context"]
@@ -374,46 +358,32 @@ class RDM(SEDC):
         t0 = time.perf_counter()
         x = self.sample(y0, yf, lam, seed)  # the first plan, standardized (B, T+1, N)
         f32 = lambda a: torch.as_tensor(a, dtype=torch.float32, device=self.device)  # noqa: E731
-        y, ys, us = y0, [y0], []
+        loop = ClosedLoop(plant, y0)
         scratch, context = np.zeros(B, dtype=int), np.zeros(B, dtype=int)
         ell = np.full((B, T), np.nan)
-        status, live = ["ok"] * B, np.ones(B, dtype=bool)  # live: the task's plant state is still finite
         sample_seconds = time.perf_counter() - t0
         for t in range(T):
             with torch.no_grad():
-                y_next_plan = self._denorm_y(x[:, t + 1])
-                u_t = self._inverse(f32(y), y_next_plan).double().cpu().numpy()
-            for b in np.flatnonzero(live & ~np.isfinite(u_t).all(axis=1)):
-                status[b], live[b] = f"failed: the inverse model gave a non-finite control at step {t}", False
-            u_t[~live] = 0.0  # a failed or diverged task gets zero controls from here on (its status says why)
-            y_new = np.full_like(y, np.nan)
-            if live.any():
-                with np.errstate(over="ignore", invalid="ignore"):
-                    y_new[live] = plant.step(y[live], u_t[live])
-            for b in np.flatnonzero(live & ~np.isfinite(y_new).all(axis=1)):
-                status[b], live[b] = f"diverged: the plant state became non-finite at step {t + 1}", False
-            y = y_new
-            us.append(u_t)
-            ys.append(y)
+                u_t = self.inverse_controls(f32(loop.y), self._denorm_y(x[:, t + 1])).double().cpu().numpy()
+            loop.apply(u_t, t)
             prefix = t + 2  # measured y_0..y_{t+1}
             if prefix > T - 1:
                 continue  # nothing left to plan: u_{T-1} follows from y_{T-1} and yf
             x = x.clone()
-            x[:, :prefix] = self._norm_y(f32(np.stack(ys, axis=1)))
+            x[:, :prefix] = self._norm_y(f32(np.stack(loop.states, axis=1)))
             loss = self.likelihood_loss(x, prefix).double().cpu().numpy()
             ell[:, t] = loss
             t1 = time.perf_counter()
             for mode, fire, start in (("scratch", loss > thr_replan, None),
                                       ("context", (loss > thr_context) & (loss <= thr_replan), s_context)):
-                idx = np.flatnonzero(fire)
+                idx = np.flatnonzero(fire & loop.live)
                 if idx.size == 0:
                     continue
                 rows = torch.as_tensor(idx, device=self.device)
                 x[rows] = self._replan(x[rows], prefix, lam, _derived_seed(seed, t, 0 if mode == "scratch" else 1), start)
                 (scratch if mode == "scratch" else context)[idx] += 1
             sample_seconds += time.perf_counter() - t1
-        u = np.stack(us, axis=1)
-        y_exec = np.stack(ys, axis=1)
+        u, y_exec = loop.result()
         with torch.no_grad():
             y_pred = self._denorm_y(x).double().cpu().numpy()
         y_pred[:, : T], y_pred[:, -1] = y_exec[:, :T], yf  # measured states, exactly; the last plan's target
@@ -421,16 +391,17 @@ class RDM(SEDC):
             "replans": scratch + context, "replans_from_scratch": scratch, "replans_with_context": context,
             "likelihood_loss": ell, "thresholds": {"replan": thr_replan, "context": thr_context},
             "y_executed": y_exec, "target_loss": target_loss(y_exec[:, -1], yf), "energy": energy(u, self.system.dt, self.system.dx),
-            "status": status, "execution": "rdm-replanning", "guidance_scale": lam,
+            "status": loop.status, "execution": "rdm-replanning", "guidance_scale": lam,
             "sample_seconds": sample_seconds, "plan_seconds": time.perf_counter() - t0, "history": self.history,
+            "simulated_trajectories": self.simulated_trajectories, "parameters": self.num_parameters(),
         }
         return Plan(u=u, y_pred=y_pred, info=info)
 
     # ------------------------------------------------------------------ shared training, save / load
-    def training_key(self) -> str:
-        """`SEDC.training_key` plus the method and the RDM fields (the thresholds are fitted),
-        so the harness never hands RDM an uncalibrated decision diffuser."""
-        return to_json_text({"method": "rdm", "sedc": json.loads(super().training_key()), "rdm": self.rdm.to_json()})
+    def _key_extras(self) -> dict[str, Any]:
+        """The method and the RDM fields (the thresholds are fitted), so the harness never
+        hands RDM an uncalibrated decision diffuser."""
+        return {"method": "rdm", "rdm": self.rdm.to_json()}
 
     def adopt(self, other: "SEDC") -> "RDM":
         """Take the weights, statistics, history and calibration of a fitted RDM with the same
@@ -442,23 +413,20 @@ class RDM(SEDC):
         return self
 
     def _meta(self) -> dict[str, Any]:
-        return {**super()._meta(), "method": "rdm", "rdm": self.rdm.to_json()}
+        return {**super()._meta(), "rdm": self.rdm.to_json()}
+
+    @classmethod
+    def _from_meta(cls, system: dynamics.ControlSystem, meta: dict[str, Any]) -> "RDM":
+        return cls(system, preset=meta["preset"], seed=meta["seed"], **meta["config"], **meta["rdm"])
 
     @classmethod
     def load(cls, folder: Any, system: dynamics.ControlSystem | None = None) -> "RDM":
         """Rebuild an RDM written by `save` (`SEDC.save`'s folder plus the RDM settings and the
         calibrated thresholds); a folder of another method raises ValueError."""
-        cfg_path = Path(folder) / "config.json"
-        if cfg_path.exists():
-            meta = json.loads(cfg_path.read_text())
-            if meta.get("method") != "rdm":
-                raise ValueError(f"{cfg_path} holds method {meta.get('method', 'sedc')!r}; expected 'rdm'")
         model = super().load(folder, system)
-        meta = json.loads(cfg_path.read_text())
-        model.rdm = RDMConfig.from_json(meta["rdm"])
-        model.calibration = meta["history"].get("rdm")
+        model.calibration = model.history.get("rdm")
         if model.calibration is None:
-            raise ValueError(f"{cfg_path} has no RDM calibration; was it saved after fit?")
+            raise ValueError(f"{Path(folder) / 'config.json'} has no RDM calibration; was it saved after fit?")
         return model
 
     def __repr__(self) -> str:

@@ -20,11 +20,12 @@ LEVELS = (1, 2, 4)
 
 def sinusoidal_embedding(k: torch.Tensor, dim: int) -> torch.Tensor:
     """Transformer position encoding of the diffusion step: ``(B,) -> (B, dim)``,
-    ``[sin(k w_j), cos(k w_j)]`` with ``w_j = 10000^(-j / (dim/2 - 1))``."""
-    half = dim // 2
+    ``[sin(k w_j), cos(k w_j)]`` with ``w_j = 10000^(-j / (h - 1))``, ``h = ⌈dim / 2⌉`` (the
+    last cosine dropped when ``dim`` is odd)."""
+    half = -(-dim // 2)
     w = torch.exp(-math.log(10000.0) * torch.arange(half, device=k.device, dtype=torch.float32) / max(half - 1, 1))
     arg = k.float()[:, None] * w[None]
-    return torch.cat([arg.sin(), arg.cos()], dim=-1)
+    return torch.cat([arg.sin(), arg.cos()], dim=-1)[:, :dim]
 
 
 def _groups(channels: int) -> int:
@@ -72,16 +73,29 @@ class TemporalUNet(nn.Module):
     cond_dim : int
         Size of an optional conditioning vector (0: none), embedded by an MLP and added to the
         step embedding.
+    time_embedding : int
+        Width E of the step embedding: ``E`` sinusoidal features through an MLP E → 4E → E (the
+        paper's E = 32). 0: ``base`` sinusoidal features through an MLP to ``4·base`` (Janner
+        et al.'s Diffuser).
+    cond_hidden : int
+        Hidden width of the condition MLP (cond_dim → cond_hidden → step-embedding width); 0: the
+        step embedding's width.
     """
 
-    def __init__(self, c_in: int, c_out: int, base: int = 32, kernel: int = 5, cond_dim: int = 0) -> None:
+    def __init__(self, c_in: int, c_out: int, base: int = 32, kernel: int = 5, cond_dim: int = 0,
+                 time_embedding: int = 0, cond_hidden: int = 0) -> None:
         super().__init__()
         widths = [base * m for m in LEVELS]
-        emb_dim = 4 * base
         self.base, self.cond_dim = base, cond_dim
-        self.step_mlp = nn.Sequential(nn.Linear(base, emb_dim), nn.Mish(), nn.Linear(emb_dim, emb_dim))
+        if time_embedding:
+            self.features, emb_dim = time_embedding, time_embedding
+            self.step_mlp = nn.Sequential(nn.Linear(time_embedding, 4 * time_embedding), nn.Mish(), nn.Linear(4 * time_embedding, emb_dim))
+        else:
+            self.features, emb_dim = base, 4 * base
+            self.step_mlp = nn.Sequential(nn.Linear(base, emb_dim), nn.Mish(), nn.Linear(emb_dim, emb_dim))
+        hidden = cond_hidden or emb_dim
         self.cond_mlp = (
-            nn.Sequential(nn.Linear(cond_dim, emb_dim), nn.Mish(), nn.Linear(emb_dim, emb_dim)) if cond_dim else None
+            nn.Sequential(nn.Linear(cond_dim, hidden), nn.Mish(), nn.Linear(hidden, emb_dim)) if cond_dim else None
         )
         self.down = nn.ModuleList()
         c = c_in
@@ -108,7 +122,7 @@ class TemporalUNet(nn.Module):
         B, L, _ = x.shape
         pad = (-L) % self.multiple
         h = F.pad(x.transpose(1, 2), (0, pad))  # (B, C, L + pad)
-        emb = self.step_mlp(sinusoidal_embedding(k, self.base).to(x.dtype))
+        emb = self.step_mlp(sinusoidal_embedding(k, self.features).to(x.dtype))
         if self.cond_mlp is not None:
             if cond is None:
                 raise ValueError("this TemporalUNet was built with cond_dim > 0 and needs cond (B, cond_dim)")

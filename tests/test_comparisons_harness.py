@@ -186,3 +186,107 @@ def test_no_gsf_takes_sedc_weights_from_before_gsf() -> None:
     assert both.summary["methods"]["sedc-no-gsf"]["shared_training"] == "sedc before its GSF rounds"
     with pytest.raises(ValueError, match="initial_copy needs a fitted SEDC model"):
         SEDC(system, preset="smoke").initial_copy()
+
+
+# ---------------------------------------------------------------------- what a learned method may know
+#: Learned methods: every diffusion method by name, and the classical ones that learn from data.
+LEARNED = [*__import__("sedc").names(), "sedc-paper+inverse+guidance", "learned-mpc", "bc", "bppo"]
+
+
+def _guarded(system: dynamics.ControlSystem, phase: dict[str, str], allowed: list[int]):
+    """Context manager: the system's ``simulate``, ``step`` and ``casadi_step`` raise during
+    ``phase["now"]`` in ("fit", "open-loop plan"), except ``simulate`` called by SEDC's GSF
+    (`sedc.gsf.run_gsf` through `SEDC.simulate`), whose trajectories are appended to ``allowed``;
+    a closed-loop plan may step its plant."""
+    import contextlib
+    import inspect
+
+    @contextlib.contextmanager
+    def guard():
+        originals = {n: getattr(type(system), n) for n in ("simulate", "step", "casadi_step")}
+
+        def make(name):
+            def call(*args, **kw):
+                now = phase["now"]
+                callers = [(f.function, f.filename.replace("\\", "/")) for f in inspect.stack()[1:4]]
+                from_gsf = name == "simulate" and callers[0][0] == "simulate" and callers[0][1].endswith("sedc/model.py") \
+                    and callers[1][0] == "run_gsf" and callers[1][1].endswith("sedc/gsf.py")
+                if now == "fit" and from_gsf:
+                    allowed.append(int(np.shape(args[0])[0]))
+                elif now in ("fit", "open-loop plan"):
+                    raise AssertionError(f"{name} of the true system called during {now}")
+                return originals[name](system, *args, **kw)
+            return call
+
+        for n in originals:
+            setattr(system, n, make(n))
+        try:
+            yield
+        finally:
+            for n in originals:
+                system.__dict__.pop(n, None)
+
+    return guard()
+
+
+@pytest.mark.parametrize("name", LEARNED)
+def test_learned_methods_touch_the_simulator_only_for_gsf_rollouts(name: str) -> None:
+    """DESIGN section 5: a learned method knows its data; in ``fit`` it may simulate only GSF's
+    rollouts of its own generated controls, and an open-loop ``plan`` calls nothing (a closed-loop
+    plan steps its plant). The harness counts the same rollouts (`harness.SimulatorAccess`) and
+    reports them as the method's ``simulated_trajectories``."""
+    system = dynamics.make("rank_deficient")
+    data = system.dataset(24, seed=0)
+    y0, yf = system.tasks(2, seed=0)
+    ctrl = registry.build(name, system, preset="smoke", seed=0,
+                          budget={"train_steps": 5, "inverse_steps": 5, "gsf_samples": 6, "gsf_max_steps": 2})
+    phase, allowed = {"now": "fit"}, []
+    with _guarded(system, phase, allowed):
+        ctrl.fit(data)
+        closed = getattr(getattr(ctrl, "config", None), "execution", "closed-loop") == "closed-loop"
+        phase["now"] = "closed-loop plan" if closed or not hasattr(ctrl, "config") else "open-loop plan"
+        ctrl.plan(y0, yf)
+    rounds = getattr(getattr(ctrl, "config", None), "gsf_rounds", 0)
+    assert sum(allowed) == (6 * rounds if rounds else 0)
+    if hasattr(ctrl, "simulated_trajectories"):
+        assert ctrl.simulated_trajectories == sum(allowed)
+    r = harness.run_method(name, system, data, y0, yf, preset="smoke", trained={},
+                           budget={"train_steps": 5, "inverse_steps": 5, "gsf_samples": 6, "gsf_max_steps": 2})
+    assert r.ok and r.info["simulated_trajectories"] == sum(allowed)
+    assert r.info["simulator_access"]["fit"]["step"] == 0 and r.info["simulator_access"]["fit"]["casadi_step"] == 0
+
+
+def test_gsf_samples_open_loop_whatever_the_planning_settings() -> None:
+    """GSF always plans open loop with a fixed batch: ``sedc-cl`` trained first hands ``sedc``
+    (shared training) exactly the weights ``sedc`` trains alone, so their controls are equal bit
+    for bit; a model with another ``plan_batch`` trains the same weights too."""
+    system = dynamics.make("pendulum")
+    y0, yf = system.tasks(3, seed=0)
+    budget = {"gsf_samples": 40, "gsf_max_steps": 20, "gsf_patience": 5}
+    alone = harness.compare(system, ["sedc"], 48, y0, yf, preset="smoke", progress=None, budget=budget)
+    shared = harness.compare(system, ["sedc-cl", "sedc"], 48, y0, yf, preset="smoke", progress=None, budget=budget)
+    assert shared.results["sedc"][0].info["shared_training"] == "sedc-cl"
+    np.testing.assert_array_equal(shared.results["sedc"][0].u, alone.results["sedc"][0].u)
+    small = harness.compare(system, ["sedc"], 48, y0, yf, preset="smoke", progress=None, budget={**budget, "plan_batch": 7})
+    model_a = SEDC(system, preset="smoke", **budget).fit(system.dataset(48, seed=0))
+    model_b = SEDC(system, preset="smoke", **{**budget, "plan_batch": 7}).fit(system.dataset(48, seed=0))
+    for k, v in model_a.state().items():
+        assert np.array_equal(v.numpy(), model_b.state()[k].numpy()), k
+    assert small.results["sedc"][0].ok
+    assert model_a.history["gsf"][0]["best_step"] > 0  # the GSF round did move the weights (else this test could not fail)
+
+
+def test_results_json_reports_parameters_and_simulated_trajectories(tmp_path) -> None:
+    """Every learned method's simulated-trajectory count (GSF's rollouts) and trainable
+    parameter count are in results.json; the matched ablations are within 10 % of ``sedc``."""
+    system = dynamics.make("oscillator")
+    y0, yf = system.tasks(2, seed=0)
+    names = ["sedc", "sedc-no-dmd", "sedc-no-dsd", "sedc-paper", "decision-diffuser", "pid"]
+    harness.compare(system, names, 24, y0, yf, preset="smoke", out=tmp_path, progress=None, plots=False,
+                    budget={"gsf_samples": 8})
+    rows = json.loads((tmp_path / "results.json").read_text())["methods"]
+    assert rows["sedc"]["simulated_trajectories"] == 8 and rows["decision-diffuser"]["simulated_trajectories"] == 0
+    assert rows["sedc-paper"]["simulated_trajectories"] == 8
+    for n in ("sedc-no-dmd", "sedc-no-dsd"):
+        assert abs(rows[n]["parameters"] / rows["sedc"]["parameters"] - 1) <= 0.10
+    assert "parameters" not in rows["pid"] and rows["pid"]["simulator_access"]["fit"]["step"] > 0  # PID tunes on its model

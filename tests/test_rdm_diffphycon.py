@@ -97,7 +97,7 @@ def test_rdm_plan_face_and_save_load(rdm, osc, tmp_path) -> None:
     assert loaded.calibration == rdm.calibration and loaded.rdm == rdm.rdm
     again = loaded.plan(y0, yf)
     assert np.array_equal(again.u, plan.u) and np.array_equal(again.info["replans"], plan.info["replans"])
-    with pytest.raises(ValueError, match="expected 'diffphycon'"):
+    with pytest.raises(ValueError, match="expects 'diffphycon'"):
         sedc.DiffPhyCon.load(tmp_path / "rdm")
     with pytest.raises(ValueError, match="plant must be"):
         rdm.plan(y0, yf, plant=dynamics.make("kuramoto"))
@@ -112,6 +112,7 @@ def test_rdm_records_a_diverging_plant_as_status(rdm, osc) -> None:
     plan = rdm.plan(y0, yf, plant=plant)
     assert plan.info["status"][0] == "diverged: the plant state became non-finite at step 1"
     assert np.isfinite(plan.u).all() and np.all(plan.u[0, 1:] == 0.0)  # zero controls after divergence
+    assert plan.info["status"][1] == "ok"
 
 
 # ---------------------------------------------------------------------- DiffPhyCon
@@ -143,7 +144,7 @@ def test_diffphycon_reweighted_noise_matches_the_epsilon_formula(dpc_beta1, osc)
 
 
 def test_diffphycon_beta_one_is_the_plain_joint_model(dpc_beta1, osc, data) -> None:
-    joint = sedc.from_name("diffuser", osc, preset="smoke", seed=0).fit(data)
+    joint = sedc.from_name("diffuser-toolkit", osc, preset="smoke", seed=0).fit(data)
     y0, yf = osc.tasks(5, seed=1)
     a, b = dpc_beta1.plan(y0, yf), joint.plan(y0, yf)
     assert np.array_equal(a.u, b.u) and np.array_equal(a.y_pred, b.y_pred)  # same samples, bit for bit
@@ -162,7 +163,7 @@ def test_diffphycon_save_load(dpc_beta1, osc, tmp_path) -> None:
     loaded = sedc.DiffPhyCon.load(tmp_path / "d")
     assert loaded.dpc.prior_beta == 1.5
     assert np.array_equal(loaded.plan(y0, yf).u, m.plan(y0, yf).u)
-    with pytest.raises(ValueError, match="expected 'rdm'"):
+    with pytest.raises(ValueError, match="expects 'rdm'"):
         sedc.RDM.load(tmp_path / "d")
 
 
@@ -188,7 +189,8 @@ def test_fit_never_touches_the_simulator(name: str, monkeypatch) -> None:
 def test_registered_under_cli_names_with_fixed_settings(osc) -> None:
     assert isinstance(sedc.from_name("rdm", osc, preset="smoke"), sedc.RDM)
     assert isinstance(sedc.from_name("diffphycon", osc, preset="smoke"), sedc.DiffPhyCon)
-    assert sedc.names()[-2:] == ["rdm", "diffphycon"] and set(sedc.METHODS) < set(sedc.names())
+    assert sedc.names()[-4:] == ["rdm", "rdm-toolkit", "diffphycon", "diffphycon-toolkit"] and set(sedc.METHODS) < set(sedc.names())
+    assert isinstance(sedc.from_name("rdm-toolkit", osc, preset="smoke"), sedc.RDM)
     reg = registry.registry()
     assert {"rdm", "diffphycon"} <= set(reg) and reg["rdm"].family == "diffusion"
     assert {"rdm", "diffphycon"} <= set(registry.resolve("all", osc))
@@ -208,4 +210,5 @@ def test_registered_under_cli_names_with_fixed_settings(osc) -> None:
     # the harness shares training only between equal keys: never a peer with a plain SEDC model
     keys = {n: sedc.from_name(n, osc, preset="smoke").training_key() for n in ("rdm", "decision-diffuser", "diffphycon", "diffuser")}
     assert len(set(keys.values())) == 4
-    assert sedc.DiffPhyCon(osc, preset="smoke", prior_beta=0.2).training_key() == keys["diffphycon"]  # beta only changes sampling
+    beta = sedc.from_name("diffphycon", osc, preset="smoke", prior_beta=0.2)
+    assert beta.training_key() == keys["diffphycon"]  # beta only changes sampling

@@ -90,6 +90,9 @@ def test_dmd_width_bounds_o2_for_large_state() -> None:
     assert 128 * c * c <= 1024 and c >= 1
     assert sedc.dmd_width(2, 2) == 4
     assert sedc.dmd_width(128, 128, requested=3) == 3
+    # the paper's condition embedding of width N, bounded the same way
+    assert sedc.dmd_width(2, 2, requested="N") == 2 and sedc.dmd_width(8, 8, requested="N") == 8
+    assert sedc.dmd_width(18, 18, requested="N") == 7 and sedc.dmd_width(128, 128, requested="N", o2_budget=8192) == 8
 
 
 def test_inverse_model_is_autoregressive() -> None:
@@ -125,17 +128,22 @@ def test_field_inverse_model_is_translation_equivariant() -> None:
     assert sedc.field_features(torch.ones(5, 64), torch.zeros(5, 64), 0.5).shape == (5, 3, 64)
 
 
-def test_inverse_architecture_follows_the_system() -> None:
-    """'auto' takes the convolution for a field system (burgers) and the MLP elsewhere; 'conv'
-    on a system that is not a field is refused."""
+def test_inverse_model_follows_the_config_and_the_system() -> None:
+    """'auto' takes the convolution for a field system (burgers) and the least-squares feature
+    model elsewhere; 'ar-mlp' is the paper's plain autoregressive MLP on (y_t, y_{t+1});
+    'field-conv' on a system that is not a field is refused."""
     burgers, pendulum = dynamics.make("burgers"), dynamics.make("pendulum")
     assert isinstance(sedc.SEDC(burgers, preset="smoke").inverse, sedc.FieldInverseDynamics)
-    assert isinstance(sedc.SEDC(burgers, preset="smoke", inverse_arch="mlp").inverse, sedc.InverseDynamics)
-    assert isinstance(sedc.SEDC(pendulum, preset="smoke").inverse, sedc.InverseDynamics)
+    assert isinstance(sedc.SEDC(burgers, preset="smoke", inverse_model="features").inverse, sedc.InverseDynamics)
+    feat = sedc.SEDC(pendulum, preset="smoke")
+    assert feat.inverse_kind == "features" and feat.inverse.linear is not None
+    paper = sedc.SEDC(pendulum, preset="smoke", inverse_model="ar-mlp", inverse_hidden=64, inverse_layers=2)
+    assert paper.inverse.linear is None and paper.feature_shape == (2 * pendulum.state_dim,)
+    assert [m.out_features for m in paper.inverse.trunk if isinstance(m, torch.nn.Linear)] == [64, 64]
     with pytest.raises(ValueError, match="needs a 1-D field system"):
-        sedc.SEDC(pendulum, preset="smoke", inverse_arch="conv")
-    with pytest.raises(ValueError, match="inverse_arch must be one of"):
-        sedc.SEDC(pendulum, preset="smoke", inverse_arch="cnn")
+        sedc.SEDC(pendulum, preset="smoke", inverse_model="field-conv")
+    with pytest.raises(ValueError, match="inverse_model must be one of"):
+        sedc.SEDC(pendulum, preset="smoke", inverse_model="cnn")
     with pytest.raises(ValueError, match="gsf_validation must be one of"):
         sedc.SEDC(pendulum, preset="smoke", gsf_validation="all")
 
@@ -229,9 +237,11 @@ def test_plan_shapes_and_exact_inpainting(model, lin, tasks) -> None:
         assert np.array_equal(plan.y_pred[:, 0], y0) and np.array_equal(plan.y_pred[:, -1], yf)
         assert plan.info["execution"] == execution
         ev = dynamics.evaluate(lin, y0, yf, plan.u)
-        np.testing.assert_allclose(plan.info["target_loss"], ev["target_loss"], rtol=1e-10, atol=1e-14)
         np.testing.assert_allclose(plan.info["energy"], ev["energy"], rtol=1e-12)
+    # closed loop measures its plant; open loop reports no target loss (it would need the simulator)
+    np.testing.assert_allclose(plan.info["target_loss"], ev["target_loss"], rtol=1e-10, atol=1e-14)
     assert np.allclose(plan.info["y_executed"], lin.simulate(y0, plan.u))
+    assert "target_loss" not in model.plan(y0, yf).info
 
 
 def test_plan_accepts_torch_and_interior_follows_sampler(model, tasks) -> None:
@@ -259,13 +269,15 @@ def test_gsf_adds_simulated_trajectories(lin, data) -> None:
     n_train = m.history["train"]["train_size"]
     assert len(m.history["gsf"]) == 2
     new = m.pool[np.arange(n_train, len(m.pool))]
-    assert len(new) == sum(r["accepted"] - max(1, round(0.1 * r["accepted"])) for r in m.history["gsf"])
+    assert len(new) == sum(r["accepted"] - r["validation_size"] for r in m.history["gsf"])
+    assert m.simulated_trajectories == m.history["simulated_trajectories"] == sum(r["generated"] for r in m.history["gsf"])
     np.testing.assert_allclose(new.y, lin.simulate(new.y[:, 0], new.u), rtol=0, atol=1e-12)
     # the model's own states would not pass: the generated plans are not dynamically consistent
     plan = m.plan(new.y[:, 0], new.y[:, -1], guidance_scale=m.config.gsf_guidance_scale)
     assert not np.allclose(plan.y_pred, new.y)
     for r in m.history["gsf"]:
         assert np.isfinite(r["energy"]) and np.isfinite(r["target_loss"])
+        assert r["val_loss_after"] <= r["val_loss_before"] and r["best_step"] >= 0
 
 
 def test_adaptdiffuser_filter_keeps_best_half(lin, data) -> None:
@@ -290,6 +302,16 @@ def test_save_load_identical_plans(model, lin, tasks, tmp_path) -> None:
         sedc.SEDC.load(tmp_path / "m", system=dynamics.make("nonaffine_mimo"))
     with pytest.raises(ValueError, match="config.json and model.safetensors"):
         sedc.SEDC.load(tmp_path / "missing")
+    # a corrupted weights file of the same size is refused, not loaded
+    w = tmp_path / "m" / "model.safetensors"
+    blob = bytearray(w.read_bytes())
+    blob[-5] ^= 0xFF
+    w.write_bytes(bytes(blob))
+    with pytest.raises(ValueError, match="SHA-256"):
+        sedc.SEDC.load(tmp_path / "m")
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ValueError, match="needs a folder"):
+        model.save(tmp_path / "file")
 
 
 def test_load_refuses_mismatched_weights(model, lin, tmp_path) -> None:
@@ -297,7 +319,10 @@ def test_load_refuses_mismatched_weights(model, lin, tmp_path) -> None:
     other = sedc.SEDC(lin, preset="smoke", seed=0, unet_base=16).fit(lin.dataset(8, seed=0))
     other.save(tmp_path / "b")
     (tmp_path / "a" / "model.safetensors").write_bytes((tmp_path / "b" / "model.safetensors").read_bytes())
-    with pytest.raises(ValueError, match="does not match"):
+    meta = json.loads((tmp_path / "a" / "config.json").read_text())
+    meta["weights_sha256"] = json.loads((tmp_path / "b" / "config.json").read_text())["weights_sha256"]
+    (tmp_path / "a" / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="does not match the saved configuration"):
         sedc.SEDC.load(tmp_path / "a")
 
 
@@ -351,6 +376,27 @@ def test_bad_inputs_raise_value_errors(model, lin, tasks) -> None:
         sedc.SEDC(lin, preset="smoke").fit(dynamics.make("rank_deficient", horizon=10).dataset(4, seed=0))
     with pytest.raises(ValueError, match="closed-loop .* needs dsd=True"):
         sedc.SEDC(lin, preset="smoke", dsd=False, gsf_rounds=0).fit(lin.dataset(4, seed=0)).plan(y0, yf, execution="closed-loop")
+    with pytest.raises(ValueError, match="guidance must be one of"):
+        sedc.SEDC(lin, preset="smoke", guidance="sideways")
+    with pytest.raises(ValueError, match="unet_base must be"):
+        sedc.SEDC(lin, preset="smoke", unet_base="N")
+    with pytest.raises(ValueError, match="learning_rate must be a positive finite"):
+        sedc.SEDC(lin, preset="smoke", learning_rate=float("nan"))
+    with pytest.raises(ValueError, match="y0 must be a numeric array"):
+        model.plan([["a", "b"]], yf[:1])
+    with pytest.raises(ValueError, match="additions"):
+        sedc.from_name("sedc+guidance", lin)
+    with pytest.raises(ValueError, match="additions must be distinct names from inverse"):
+        sedc.from_name("sedc-paper+faster", lin)
+    with pytest.raises(ValueError, match="needs a method with DSD"):
+        sedc.from_name("diffuser-cl", lin)
+    # lists plan like arrays; a target far outside the data is a failed task, not a NaN "ok"
+    np.testing.assert_array_equal(model.plan(y0.tolist(), yf.tolist()).u, model.plan(y0, yf).u)
+    far = yf.copy()
+    far[1] = 1e6
+    plan = model.plan(y0, far)
+    assert plan.info["status"][1].startswith("failed: the start or target lies more than")
+    assert plan.info["status"][0] == "ok" and np.all(plan.u[1] == 0) and np.isfinite(plan.u).all()
 
 
 def test_config_frozen_documented_and_json_roundtrip() -> None:
@@ -384,17 +430,21 @@ def test_sedc_imports_only_dynamics() -> None:
 
 
 # ---------------------------------------------------------------------- every method
-@pytest.mark.parametrize("name", list(sedc.METHODS))
+@pytest.mark.parametrize("name", sedc.names())
 def test_every_method_constructs_and_runs_on_smoke(name: str) -> None:
     system = dynamics.make("oscillator")
     m = sedc.from_name(name, system, preset="smoke", seed=0, gsf_samples=8)
-    for key, value in sedc.METHODS[name].items():
-        assert getattr(m.config, key) == value
+    base = name[:-3] if name.endswith("-cl") else name
+    if base in sedc.METHODS:
+        for key, value in sedc.METHODS[base][1].items():
+            assert getattr(m.config, key) == value
+    assert (m.config.execution == "closed-loop") == (name.endswith("-cl") or name.startswith("rdm"))
     y0, yf = system.tasks(3, seed=0)
     plan = m.fit(system.dataset(24, seed=0)).plan(y0, yf)
     assert plan.u.shape == (3, system.horizon, system.control_dim) and np.isfinite(plan.u).all()
-    assert np.isfinite(plan.info["target_loss"]).all()
+    assert np.isfinite(dynamics.evaluate(system, y0, yf, plan.u)["target_loss"]).all()
     assert len(m.history["gsf"]) == m.config.gsf_rounds
+    assert plan.info["simulated_trajectories"] == sum(r["generated"] for r in m.history["gsf"])
 
 
 @pytest.mark.parametrize("name", ["kuramoto", "pendulum", "burgers"])
@@ -423,9 +473,10 @@ def test_closed_loop_records_a_diverging_plant_as_status(model, lin, tasks, monk
 
     monkeypatch.setattr(lin, "step", step)
     plan = model.plan(y0, yf, execution="closed-loop")
-    assert plan.info["status"][0].startswith("diverged") and "step 2" in plan.info["status"][0]
+    assert plan.info["status"][0] == "diverged: the plant state became non-finite at step 3"
     assert plan.info["status"][1:] == ["ok"] * (len(y0) - 1)
     assert np.isfinite(plan.u).all() and np.all(plan.u[0, 3:] == 0)
+    np.testing.assert_array_equal(plan.u[0, :3], nominal.u[0, :3])  # the control that made it diverge is kept
     np.testing.assert_array_equal(plan.u[1:], nominal.u[1:])
 
 
@@ -443,18 +494,25 @@ def test_adopt_shares_training_between_planning_variants(model, lin, tasks) -> N
         other.adopt(model)
 
 
+def _structured(name: str, preset: str = "cpu", n: int = 200, **overrides) -> sedc.SEDC:
+    """A model whose `fit` read only the data's structure (no optimiser steps, no GSF)."""
+    system = dynamics.make(name)
+    return sedc.SEDC(system, preset=preset, train_steps=0, inverse_steps=0, gsf_rounds=0, quiet=True,
+                     **overrides).fit(system.dataset(n, seed=0))
+
+
 def test_final_guidance_steps_where_the_plan_stays_feasible() -> None:
-    """Extra final steps run on a fully actuated system, or where the trained model projects
-    its plans onto the learned transition constraints; never without either."""
-    assert sedc.SEDC(dynamics.make("kuramoto"), preset="cpu").final_guidance_steps == 128  # rank N
-    burgers = sedc.SEDC(dynamics.make("burgers"), preset="cpu")  # rank N, but ill-conditioned
+    """Extra final steps run where the data show full actuation with a well-conditioned input
+    map (kuramoto), or where the model projects its plans onto the transition constraints learned
+    from the data; never without either, never before fit."""
+    assert _structured("kuramoto").final_guidance_steps == 128  # rank N
+    burgers = _structured("burgers", n=100)  # rank N, but ill-conditioned in its data
     assert burgers.fully_actuated and burgers.input_conditioning < 0.1 and burgers.final_guidance_steps is None
+    assert _structured("kuramoto", guidance_final_steps=0).final_guidance_steps is None
+    assert _structured("kuramoto", guidance="paper").final_guidance_steps is None  # the paper's guidance has none
+    with pytest.raises(ValueError, match="estimated from the training data"):
+        sedc.SEDC(dynamics.make("kuramoto"), preset="cpu").final_guidance_steps
     osc = dynamics.make("oscillator")
-    untrained = sedc.SEDC(osc, preset="cpu")
-    assert untrained.input_rank == 1 and not untrained.fully_actuated and untrained.final_guidance_steps is None
-    rd = sedc.SEDC(dynamics.make("rank_deficient"), preset="cpu")  # M = N, but B has rank 1
-    assert rd.input_rank == 1 and not rd.fully_actuated
-    assert sedc.SEDC(dynamics.make("kuramoto"), preset="cpu", guidance_final_steps=0).final_guidance_steps is None
     data = osc.dataset(24, seed=0)
     on = sedc.SEDC(osc, preset="smoke", guidance_final_steps=5).fit(data)
     assert on.constraints() is not None and on.final_guidance_steps == 5
@@ -467,6 +525,49 @@ def test_final_guidance_steps_where_the_plan_stays_feasible() -> None:
     assert float(res.abs().max()) < 1e-4
     np.testing.assert_array_equal(plan.y_pred[:, 0], y0)
     np.testing.assert_array_equal(plan.y_pred[:, -1], yf)
+
+
+@pytest.mark.parametrize("name,rank,null", [
+    ("kuramoto", 8, None), ("pendulum", 1, None), ("swing39", 9, None), ("rank_deficient", 1, "split"),
+    ("nonaffine_mimo", 1, None), ("oscillator", 1, None), ("oscillator_quadratic", 1, None), ("oscillator_cubic", 1, None),
+])
+def test_actuation_structure_comes_from_the_data(name: str, rank: int, null: str | None) -> None:
+    """The input rank, conditioning and control null space that SEDC's additions use are read
+    from the training data alone and agree with the cards: one-step input maps of rank
+    8 (kuramoto, well conditioned), 1 (pendulum, the oscillators: M = 1; rank_deficient: only
+    u1 + u2 acts; nonaffine_mimo: u enters as u1² − u2²), 9 (swing39: ω actuated, θ not). Only
+    rank_deficient has a null space that is the same everywhere."""
+    system = dynamics.make(name)
+    d = system.dataset(300, seed=0)
+    x = (d.y - d.y.reshape(-1, system.state_dim).mean(0)) / d.y.reshape(-1, system.state_dim).std(0)
+    act = sedc.ActuationStructure.estimate(x, d.u)
+    assert act.rank == rank
+    if name == "kuramoto":
+        assert act.fully_actuated and act.conditioning > 0.5
+    if null is None:
+        assert act.null_space is None
+    else:
+        np.testing.assert_allclose(np.abs(act.null_space[:, 0]), [2 ** -0.5, 2 ** -0.5], atol=1e-6)
+        assert act.null_space[0, 0] * act.null_space[1, 0] < 0
+    # the unactuated directions hold as transition constraints on true trajectories
+    if act.rank < system.state_dim:
+        V = act.constraints_basis
+        res = (x[:, 1:] - x[:, :-1] @ act.A.T - act.b) @ V
+        assert np.abs(res).max() < 0.05 * np.abs(x[:, 1:] - x[:, :-1]).max()
+
+
+def test_actuation_structure_round_trips_and_fails_safe() -> None:
+    """Tensors written with a model read back equal; data without a spectral gap (noise on the
+    states) count as fully actuated, so no constraint is imposed that the data do not show."""
+    system = dynamics.make("rank_deficient")
+    d = system.dataset(200, seed=0)
+    x = (d.y - d.y.reshape(-1, 2).mean(0)) / d.y.reshape(-1, 2).std(0)
+    act = sedc.ActuationStructure.estimate(x, d.u)
+    back = sedc.ActuationStructure.from_tensors(act.tensors())
+    assert back.rank == act.rank and np.array_equal(back.null_space, act.null_space) and np.array_equal(back.V, act.V)
+    noisy = x + 1e-2 * np.random.default_rng(0).standard_normal(x.shape)
+    loud = sedc.ActuationStructure.estimate(noisy, d.u)
+    assert loud.rank == 2 and loud.null_space is None
 
 
 def test_least_norm_drops_the_control_direction_the_plant_cannot_see(model, lin, data, tasks) -> None:
@@ -487,27 +588,31 @@ def test_least_norm_drops_the_control_direction_the_plant_cannot_see(model, lin,
     sim, sim_raw = lin.simulate(y0, 0.5 * (raw_plan.u + raw_plan.u[..., ::-1])), lin.simulate(y0, raw_plan.u)
     np.testing.assert_allclose(sim, sim_raw, atol=1e-9)
     for name in ("nonaffine_mimo", "pendulum", "kuramoto"):
-        assert sedc.SEDC(dynamics.make(name), preset="smoke").control_null_space() is None
+        assert _structured(name, preset="smoke").control_null_space() is None
 
 
 def test_final_guidance_steps_only_where_an_inverse_model_ties_controls_to_states() -> None:
     """Kuramoto is fully actuated and well conditioned: DSD gets the final descent steps; joint
     diffusion, whose controls are free channels of the sample, gets none (the energy term
-    alone would shrink them to zero); burgers is ill-conditioned and pendulum under-actuated."""
+    alone would shrink them to zero); burgers is ill-conditioned and pendulum under-actuated
+    without the projection."""
     kuramoto = dynamics.make("kuramoto")
-    assert sedc.SEDC(kuramoto, preset="cpu").final_guidance_steps == sedc.make_config("cpu").guidance_final_steps
-    for name in ("sedc-no-dsd", "diffuser", "diffphycon", "adaptdiffuser"):
-        assert sedc.from_name(name, kuramoto, preset="cpu").final_guidance_steps is None, name
-    for name in ("burgers", "pendulum"):
-        assert sedc.SEDC(dynamics.make(name), preset="cpu").final_guidance_steps is None
+    data = kuramoto.dataset(200, seed=0)
+    fit0 = dict(train_steps=0, inverse_steps=0, gsf_rounds=0, quiet=True)
+    assert sedc.SEDC(kuramoto, preset="cpu", **fit0).fit(data).final_guidance_steps == sedc.make_config("cpu").guidance_final_steps
+    for name in ("sedc-no-dsd", "diffuser-toolkit", "diffphycon-toolkit", "adaptdiffuser-toolkit"):
+        assert sedc.from_name(name, kuramoto, preset="cpu", **fit0).fit(data).final_guidance_steps is None, name
+    assert _structured("burgers", n=100).final_guidance_steps is None
+    assert _structured("pendulum", consistency=False).final_guidance_steps is None
 
 
 def test_gsf_share_grows_over_rounds() -> None:
-    m = sedc.SEDC(dynamics.make("oscillator"), preset="smoke", gsf_new_fraction=0.5)
-    assert [m.gsf_share(r) for r in (1, 2, 3)] == [0.5, 0.75, 0.875]
-    assert sedc.SEDC(dynamics.make("oscillator"), preset="smoke", gsf_new_fraction=0.0).gsf_share(3) == 0.0
+    from sedc.gsf import generated_share
+
+    assert [generated_share(0.5, r) for r in (1, 2, 3)] == [0.5, 0.75, 0.875]
+    assert generated_share(0.0, 3) == 0.0
     with pytest.raises(ValueError, match="counts GSF rounds from 1"):
-        m.gsf_share(0)
+        generated_share(0.5, 0)
 
 
 def test_transition_constraints_are_exact_on_a_linear_system() -> None:
@@ -519,7 +624,8 @@ def test_transition_constraints_are_exact_on_a_linear_system() -> None:
     system = dynamics.make("rank_deficient")
     d = system.dataset(200, seed=0)
     x = torch.as_tensor(d.y)
-    A, b, V = TransitionConstraints.fit(x, 1)
+    act = sedc.ActuationStructure.estimate(d.y, d.u)
+    A, b, V = (torch.from_numpy(a.copy()) for a in (act.A, act.b, act.constraints_basis))
     c = TransitionConstraints(A, b, V, system.horizon)
     true = x[:5].float()
     assert float(c.residual(true).abs().max()) < 1e-5
@@ -536,12 +642,94 @@ def test_transition_constraints_are_exact_on_a_linear_system() -> None:
 
 def test_guidance_step_adapts_to_a_stiff_cost() -> None:
     """A cost whose curvature is 1e6 times the guidance scale's reach still decreases: the
-    backtracking halves far enough and carries the accepted step to the next one."""
-    from sedc.diffusion import guide
-
+    backtracking halves far enough and carries the accepted step to the next call."""
     x = torch.randn(4, 9, 2, generator=torch.Generator().manual_seed(0))
     cost = lambda z: 1e6 * (z[:, 1:-1] ** 2).sum(dim=(1, 2))  # noqa: E731
-    keep = lambda z: z  # noqa: E731
-    out, lam = guide(x, cost, 1.0, 20, keep)
+    descent = sedc.AcceleratedDescent(cost, 1.0, lambda z: z)
+    out = descent.minimize(x, 20)
     assert torch.all(cost(out) < 1e-3 * cost(x))
-    assert torch.all(lam < 1e-5) and lam.shape == (4,)
+    assert torch.all(descent.step_size < 1e-5) and descent.step_size.shape == (4,)
+
+
+def test_paper_guidance_is_the_mean_shift_through_the_denoiser() -> None:
+    """``guidance="paper"``: each step's mean is the unguided posterior mean minus
+    λ Σ_k ∇_{x^k} J(x̂0(x^k)), the gradient taken through the denoiser; the last step (Σ_0 = 0)
+    is unguided. Checked against the formula on a two-step schedule with a nonlinear denoiser."""
+    s = Schedule.cosine(2)
+    W = torch.tensor([[0.8, 0.3], [-0.2, 0.9]])
+    denoise = lambda x, k: torch.tanh(x @ W)  # noqa: E731
+    keep = lambda x: x  # noqa: E731
+    cost = lambda x0: (x0 ** 2).sum(dim=(1, 2))  # noqa: E731
+    lam = 0.7
+    out = p_sample_loop(denoise, s, (3, 5, 2), torch.Generator().manual_seed(4), keep, cost, lam, guidance="paper")
+    g = torch.Generator().manual_seed(4)
+    x = torch.randn((3, 5, 2), generator=g)  # x^K
+    xk = x.clone().requires_grad_(True)
+    grad = torch.autograd.grad(cost(denoise(xk, None)).sum(), xk)[0]
+    mean, var = s.posterior(denoise(x, None), x, 1)
+    x = mean - lam * var * grad + var ** 0.5 * torch.randn((3, 5, 2), generator=g)
+    mean0, var0 = s.posterior(denoise(x, None), x, 0)
+    assert var0 == 0.0
+    torch.testing.assert_close(out, mean0)
+    unguided = p_sample_loop(denoise, s, (3, 5, 2), torch.Generator().manual_seed(4), keep, cost, 0.0, guidance="paper")
+    assert cost(denoise(out, None)).sum() < cost(denoise(unguided, None)).sum()
+    with pytest.raises(ValueError, match="guidance must be"):
+        p_sample_loop(denoise, s, (3, 5, 2), torch.Generator(), keep, cost, lam, guidance="other")
+
+
+def test_paper_method_turns_every_addition_off() -> None:
+    """``sedc-paper`` is the published method: the paper's guidance with λ from its set, its
+    AR-MLP inverse model, no final steps, projection or least-norm, Algorithm 1's GSF batches,
+    the paper's sizes; ``sedc-paper`` with every addition is exactly ``sedc``, and each
+    ``sedc-paper+a`` differs from the paper in a's fields only."""
+    system = dynamics.make("kuramoto")
+    paper = sedc.from_name("sedc-paper", system, preset="cpu").config
+    assert (paper.guidance, paper.inverse_model, paper.inverse_hidden, paper.inverse_steps) == ("paper", "ar-mlp", 64, 0)
+    assert (paper.guidance_final_steps, paper.consistency, paper.least_norm, paper.gsf_new_fraction) == (0, False, False, 0.0)
+    assert (paper.unet_base, paper.time_embedding, paper.cond_embedding, paper.diffusion_steps, paper.batch_size,
+            paper.lr_schedule) == ("D", 32, "N", 128, 32, "step")
+    assert paper.guidance_scale in sedc.PAPER_GUIDANCE_SCALES and paper.gsf_guidance_scale == paper.guidance_scale
+    assert paper.train_steps == sedc.make_config("cpu").train_steps  # the preset's training budget
+    full = sedc.from_name("sedc-paper+" + "+".join(sedc.ADDITIONS), system, preset="cpu").config
+    assert full == sedc.from_name("sedc", system, preset="cpu").config
+    as_paper = dataclasses.asdict(paper)
+    for addition in sedc.ADDITIONS:
+        one = dataclasses.asdict(sedc.from_name(f"sedc-paper+{addition}", system, preset="cpu").config)
+        changed = {k for k in one if one[k] != as_paper[k]}
+        assert changed and changed <= set(sedc.paper_overrides(system)), addition
+    model = sedc.from_name("sedc-paper", system, preset="cpu")
+    assert model.unet_base == system.state_dim and model.width == system.state_dim
+    assert model.denoiser.unet1.features == 32
+    # the peers as published share the paper's planner; the toolkit forms the toolkit's
+    dd, dd_tk = (sedc.from_name(n, system, preset="cpu").config for n in ("decision-diffuser", "decision-diffuser-toolkit"))
+    assert dd.guidance == "paper" and dd.inverse_model == "ar-mlp" and not dd.dmd
+    assert dd_tk.guidance == "x0-fista" and dd_tk.inverse_model == "auto" and not dd_tk.dmd
+    assert sedc.from_name("rdm", system, preset="cpu").config.guidance == "paper"
+    assert sedc.from_name("diffphycon-toolkit", system, preset="cpu").config.guidance == "x0-fista"
+
+
+@pytest.mark.parametrize("name", dynamics.names())
+def test_ablations_match_sedc_parameters(name: str) -> None:
+    """The paper matches trainable parameters for w/o DMD and w/o DSD: both come within 10 %
+    of ``sedc``'s at preset cpu (the U-Net width is chosen automatically)."""
+    system = dynamics.make(name)
+    target = sedc.from_name("sedc", system, preset="cpu").num_parameters()["total"]
+    for ablation in ("sedc-no-dmd", "sedc-no-dsd"):
+        got = sedc.from_name(ablation, system, preset="cpu").num_parameters()["total"]
+        assert abs(got / target - 1) <= sedc.methods.PARAMETER_TOLERANCE, (ablation, got, target)
+
+
+def test_start_from_round0_reproduces_training_from_scratch(lin, data, tasks) -> None:
+    """A model that takes another's round-0 weights (same initial training, other sampling
+    settings) and runs its own GSF rounds ends with the weights it trains from scratch."""
+    donor = sedc.SEDC(lin, preset="smoke", seed=2, gsf_rounds=0).fit(data)
+    kw = dict(preset="smoke", seed=2, gsf_rounds=1, gsf_samples=12, guidance_final_steps=3, least_norm=False)
+    alone = sedc.SEDC(lin, **kw).fit(data)
+    shared = sedc.SEDC(lin, **kw)
+    assert shared.initial_training_key() == donor.initial_training_key() != shared.training_key()
+    shared.fit(data, start_from=donor)
+    for k, v in alone.state().items():
+        assert torch.equal(v, shared.state()[k]), k
+    np.testing.assert_array_equal(alone.plan(*tasks).u, shared.plan(*tasks).u)
+    with pytest.raises(ValueError, match="initial_training_key"):
+        sedc.SEDC(lin, preset="smoke", seed=3).fit(data, start_from=donor)
