@@ -22,7 +22,7 @@ import scipy.integrate
 import torch
 
 import dynamics
-from dynamics._backend import NumpyOps
+from dynamics.ops import NumpyOps
 
 SIZES = {"kuramoto": 20_000, "pendulum": 90_000, "burgers": 1_000, "swing39": 20_000}
 TARGETS = {"kuramoto": 2.0, "pendulum": 20.0, "burgers": 30.0}

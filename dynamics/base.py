@@ -18,6 +18,7 @@ import abc
 import hashlib
 import json
 import os
+import warnings
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -25,7 +26,7 @@ import casadi as ca
 import numpy as np
 import torch
 
-from ._backend import CasadiOps, NumpyOps, TorchOps
+from .ops import CasadiOps, NumpyOps, TorchOps
 from .data import Trajectories
 
 Array = Any  # numpy.ndarray or torch.Tensor
@@ -47,6 +48,18 @@ def _is_torch(*xs: Any) -> bool:
     return any(isinstance(x, torch.Tensor) for x in xs)
 
 
+def as_array(x: Any, name: str) -> Array:
+    """``x`` itself if it is a NumPy array or a torch tensor, else ``x`` (a list, a tuple of
+    numbers, ...) as a float64 NumPy array; ValueError if it is not numeric and rectangular."""
+    if isinstance(x, (np.ndarray, torch.Tensor)):
+        return x
+    try:
+        return np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be an array of numbers (NumPy array, torch tensor or nested list of equal "
+                         f"lengths); got {type(x).__name__}: {exc}") from None
+
+
 def _check_finite(name: str, x: Array) -> None:
     finite = torch.isfinite(x).all().item() if isinstance(x, torch.Tensor) else np.isfinite(x).all()
     if not finite:
@@ -54,15 +67,43 @@ def _check_finite(name: str, x: Array) -> None:
 
 
 class ControlSystem(abc.ABC):
-    """Base class of every controlled system ``dy/dt = f(y, u)``.
+    """Base class of every controlled system ``dy/dt = f(y, u)``, built-in or your own.
 
-    Subclasses set ``name``, ``state_dim``, ``control_dim``, ``horizon``, ``dt``, ``substeps``,
-    ``angular`` and ``params`` (the keyword arguments that rebuild them through
-    `dynamics.make`), and implement
+    Subclasses set ``name``, ``state_dim`` (N), ``control_dim`` (M), ``horizon`` (T control
+    intervals), ``dt`` (seconds per interval), optionally ``substeps`` (RK4 steps per
+    interval, 10), ``angular`` and ``dx``, and ``params`` (the keyword arguments that rebuild
+    the system: recorded in results.json), and implement
 
-    * ``rhs(y, u, ns)``: the vector field on ``(B, N)``, ``(B, M)`` arrays with the array
-      namespace ``ns`` (see `dynamics._backend`); written once for NumPy, torch and CasADi;
-    * ``_sample_initial(rng, n)`` and ``_sample_controls(rng, n)``: the data distribution.
+    * ``rhs(y, u, ns)``: the vector field ``dy/dt`` as a ``(B, N)`` array, from ``y`` of shape
+      ``(B, N)`` and ``u`` of shape ``(B, M)``, written with the operations of the namespace
+      ``ns`` (`dynamics.ops`: ``ns.sin``, ``ns.tanh``, ``ns.exp``, ``ns.cat``, ...) so that one
+      definition serves NumPy, torch and CasADi. A result of any other shape (say ``(B, 1)``
+      for N = 2, which NumPy would broadcast into wrong dynamics) raises ``ValueError``;
+    * ``_sample_initial(rng, n)`` -> ``(n, N)`` and ``_sample_controls(rng, n)`` ->
+      ``(n, T, M)``: the data distribution of `dataset` and `tasks` (``rng`` a NumPy
+      ``Generator``).
+
+    Everything else (`simulate`, `step`, `casadi_step`, `energy`, `dataset`, `tasks`, and every
+    controller of the toolkit) then works on the new system. A Van der Pol oscillator::
+
+        class VanDerPol(dynamics.ControlSystem):
+            name, state_dim, control_dim, horizon, dt = "van_der_pol", 2, 1, 30, 0.1
+
+            def __init__(self, mu: float = 1.0) -> None:
+                self.mu, self.params = float(mu), {"mu": float(mu)}
+
+            def rhs(self, y, u, ns):          # x1' = x2, x2' = mu (1 - x1^2) x2 - x1 + u
+                x1, x2 = y[:, 0:1], y[:, 1:2]
+                return ns.cat([x2, self.mu * (1 - x1**2) * x2 - x1 + u[:, 0:1]])
+
+            def _sample_initial(self, rng, n):
+                return rng.uniform(-1, 1, size=(n, 2))
+
+            def _sample_controls(self, rng, n):
+                return rng.normal(0, 1, size=(n, self.horizon, 1))
+
+    On the command line, ``--system mymodule:VanDerPol --param mu=2`` builds it (the module
+    must be importable, e.g. on ``PYTHONPATH``); `validate` checks the attributes.
 
     Attributes
     ----------
@@ -91,13 +132,26 @@ class ControlSystem(abc.ABC):
     # ------------------------------------------------------------------ dynamics
     @abc.abstractmethod
     def rhs(self, y: Any, u: Any, ns: Any) -> Any:
-        """Vector field ``f(y, u)`` on ``(B, N)``, ``(B, M)`` arrays (namespace ``ns``)."""
+        """Vector field ``f(y, u)``: ``(B, N)`` from ``(B, N)``, ``(B, M)`` arrays (namespace ``ns``,
+        see `dynamics.ops`)."""
+
+    def check_rhs_shape(self, k: Any, y: Any) -> None:
+        """Refuse an ``rhs`` result ``k`` whose shape is not that of ``y`` (B, N) with a
+        ValueError: broadcasting it would integrate different dynamics without a word. Every
+        RK4 substep and every CasADi model built from ``rhs`` calls it."""
+        got, want = (tuple(k.shape) if hasattr(k, "shape") else np.shape(k)), tuple(y.shape)
+        if got != want:
+            raise ValueError(
+                f"{type(self).__name__}.rhs must return dy/dt of shape (B, N) = {want} (one derivative per state "
+                f"component, state_dim={self.state_dim}); it returned shape {got}"
+            )
 
     def _interval(self, y: Any, u: Any, ns: Any) -> Any:
         """Advance one control interval ``dt`` under the held control ``u`` (RK4 substeps)."""
         h = self.dt / self.substeps
         for _ in range(self.substeps):
             k1 = self.rhs(y, u, ns)
+            self.check_rhs_shape(k1, y)
             k2 = self.rhs(y + (0.5 * h) * k1, u, ns)
             k3 = self.rhs(y + (0.5 * h) * k2, u, ns)
             k4 = self.rhs(y + h * k3, u, ns)
@@ -106,8 +160,11 @@ class ControlSystem(abc.ABC):
 
     # ------------------------------------------------------------------ validation
     def check_states(self, y0: Array, name: str = "y0") -> Array:
-        """Validate a (B, N) batch of finite states; raises ValueError naming what was expected."""
-        shape = tuple(y0.shape) if hasattr(y0, "shape") else np.shape(y0)
+        """Validate a (B, N) batch of finite states; raises ValueError naming what was expected.
+
+        Returns ``y0``; a list or other array-like comes back as a float64 NumPy array."""
+        y0 = as_array(y0, name)
+        shape = tuple(y0.shape)
         if len(shape) != 2 or shape[1] != self.state_dim:
             raise ValueError(
                 f"{name} must have shape (B, {self.state_dim}) for {self.name} "
@@ -119,8 +176,10 @@ class ControlSystem(abc.ABC):
         return y0
 
     def check_controls(self, u: Array, batch: int | None = None, name: str = "u") -> Array:
-        """Validate a (B, T, M) batch of finite controls (batch ``batch`` if given)."""
-        shape = tuple(u.shape) if hasattr(u, "shape") else np.shape(u)
+        """Validate a (B, T, M) batch of finite controls (batch ``batch`` if given); returns it,
+        a list as a float64 NumPy array."""
+        u = as_array(u, name)
+        shape = tuple(u.shape)
         if len(shape) != 3 or shape[2] != self.control_dim or shape[1] < 1:
             raise ValueError(
                 f"{name} must have shape (B, T, {self.control_dim}) for {self.name} "
@@ -130,6 +189,30 @@ class ControlSystem(abc.ABC):
             raise ValueError(f"{name} has batch size {shape[0]} but y0 has batch size {batch}")
         _check_finite(name, u)
         return u
+
+    def validate(self) -> "ControlSystem":
+        """Check the attributes a subclass sets (see the class docstring) and the shape of one
+        NumPy ``rhs`` evaluation at ``y = 0, u = 0``; raises ValueError naming the first that is
+        wrong, returns ``self``. `dynamics.make` calls it for systems from ``module:factory``."""
+        for attr in ("state_dim", "control_dim", "horizon", "substeps"):
+            v = getattr(self, attr, None)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"{type(self).__name__}.{attr} must be a positive int; got {v!r}")
+        dt = getattr(self, "dt", None)
+        if isinstance(dt, bool) or not isinstance(dt, (int, float, np.floating)) or not np.isfinite(dt) or dt <= 0:
+            raise ValueError(f"{type(self).__name__}.dt must be a positive number of seconds; got {dt!r}")
+        if not isinstance(getattr(self, "name", None), str) or not self.name:
+            raise ValueError(f"{type(self).__name__}.name must be a non-empty str; got {getattr(self, 'name', None)!r}")
+        if not isinstance(getattr(self, "params", None), dict):
+            raise ValueError(f"{type(self).__name__}.params must be a dict of the keyword arguments that rebuild it; "
+                             f"got {getattr(self, 'params', None)!r}")
+        bad = [i for i in self.angular if not (isinstance(i, (int, np.integer)) and 0 <= i < self.state_dim)]
+        if bad:
+            raise ValueError(f"{type(self).__name__}.angular must hold state indices in [0, {self.state_dim}); got {bad}")
+        with np.errstate(all="ignore"):
+            k = self.rhs(np.zeros((2, self.state_dim)), np.zeros((2, self.control_dim)), NumpyOps)
+        self.check_rhs_shape(k, np.zeros((2, self.state_dim)))
+        return self
 
     @staticmethod
     def _convert(*xs: Array) -> tuple[list[Any], Any, bool]:
@@ -167,7 +250,8 @@ class ControlSystem(abc.ABC):
     def step(self, y: Array, u: Array) -> Array:
         """Advance ``(B, N)`` states one control interval under ``(B, M)`` held controls."""
         y = self.check_states(y, "y")
-        shape = tuple(u.shape) if hasattr(u, "shape") else np.shape(u)
+        u = as_array(u, "u")
+        shape = tuple(u.shape)
         if shape != (y.shape[0], self.control_dim):
             raise ValueError(
                 f"u must have shape ({y.shape[0]}, {self.control_dim}) for one step of "
@@ -227,7 +311,8 @@ class ControlSystem(abc.ABC):
 
         Drawn from the data stream of ``seed`` (disjoint from the task stream), simulated in
         this system, and cached on disk (see `cache_dir`) keyed by system, parameters, ``n``
-        and ``seed``; ``cache=False`` neither reads nor writes the cache.
+        and ``seed``; ``cache=False`` neither reads nor writes the cache. A cache folder that
+        cannot be written (read-only, full) gives a ``RuntimeWarning`` and the data uncached.
         """
         n = self._check_count(n)
         path = cache_dir() / self.cache_key("data", n, int(seed))
@@ -237,7 +322,11 @@ class ControlSystem(abc.ABC):
                 return data
         data = self._random_trajectories(self._rng(seed, DATA_STREAM), n)
         if cache:
-            data.save(path)
+            try:
+                data.save(path)
+            except OSError as exc:  # a read-only or full cache folder costs the cache, not the data
+                warnings.warn(f"could not write the dataset cache {path} ({exc}); continuing without it "
+                              "(set SEDC_CACHE_DIR to a writable folder to cache datasets)", RuntimeWarning, stacklevel=2)
         return data
 
     def tasks(self, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

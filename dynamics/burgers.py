@@ -7,7 +7,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ._backend import CasadiOps
+from .ops import CasadiOps
 from .base import ControlSystem
 from .linear import _check_timing
 

@@ -11,16 +11,27 @@ from typing import Any, Callable
 import numpy as np
 
 
+def file_mode() -> int:
+    """The permission bits a plain ``open(path, "w")`` gives a new file: ``0o666`` less the
+    process's umask (0644 under the usual umask 022)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def atomic_write(path: str | os.PathLike, write: Callable[[str], Any]) -> Path:
     """Write a file atomically: ``write(tmp)`` fills a temporary file in the same folder (the
     folder is created), which then replaces ``path`` by rename; on any error the temporary
-    file is removed and ``path`` is untouched. Returns ``path``."""
+    file is removed and ``path`` is untouched. The file gets the mode of a plainly written
+    one (`file_mode`, not the temporary file's 0600), so every output of the toolkit has the
+    same permissions. Returns ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
     os.close(fd)
     try:
         write(tmp)
+        os.chmod(tmp, file_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -73,8 +73,73 @@ class LinearSystem(ControlSystem):
 
     @classmethod
     def from_statespace(cls, ss: Any, dt: float = 0.1, horizon: int = 20) -> "LinearSystem":
-        """Build from a continuous-time python-control `StateSpace` (its A and B)."""
+        """Build from a continuous-time python-control model: a `control.StateSpace` (its A and
+        B) or a `control.TransferFunction` (realised with ``control.ss``, whose state
+        coordinates it then uses).
+
+        ``dt`` is the control interval and ``horizon`` the number T of intervals. C and D are
+        not used: the toolkit's controllers act on the full state y. A discrete-time model
+        (``ss.dt`` > 0 or ``True``) is refused with a ``ValueError``: its A is A_d, and
+        reading it as the continuous A would simulate expm(A_d dt) instead. Convert it with
+        `from_discrete` (the exact inverse of the zero-order hold), which round-trips:
+        ``LinearSystem.from_discrete(ss.A, ss.B, dt=ss.dt).discretize()`` gives back
+        ``(ss.A, ss.B)`` to rounding error.
+        """
+        import control
+
+        if isinstance(ss, control.TransferFunction):
+            ss = control.ss(ss)
+        if not isinstance(ss, control.StateSpace):
+            raise ValueError(f"from_statespace needs a control.StateSpace or control.TransferFunction; got {type(ss).__name__}")
+        timebase = ss.dt
+        if timebase is not None and not (timebase == 0 and not isinstance(timebase, bool)):
+            sampling = "an unspecified sampling time (dt=True)" if timebase is True else f"dt = {timebase} s"
+            raise ValueError(
+                f"from_statespace needs a continuous-time model; got a discrete-time one with {sampling}. "
+                "LinearSystem is continuous time with zero-order-hold controls; convert the discrete model with "
+                "dynamics.LinearSystem.from_discrete(ss.A, ss.B, dt=ss.dt, horizon=...), the exact inverse of the "
+                "zero-order hold, or pass the continuous model it was sampled from"
+            )
         return cls(np.asarray(ss.A), np.asarray(ss.B), dt=dt, horizon=horizon)
+
+    @classmethod
+    def from_discrete(cls, Ad: Any, Bd: Any, dt: float, horizon: int = 20) -> "LinearSystem":
+        """The continuous-time system whose zero-order-hold discretization over ``dt`` is
+        ``y_{t+1} = A_d y_t + B_d u_t``.
+
+        Inverse of Van Loan's block formula: ``[[A, B], [0, 0]] = logm([[A_d, B_d], [0, I]]) / dt``
+        (principal matrix logarithm). It exists as a real matrix when A_d has no eigenvalue on
+        the closed negative real axis (none ≤ 0); otherwise no continuous LTI system with
+        zero-order hold over ``dt`` produces A_d, and ``ValueError`` says so. The result
+        round-trips: ``discretize()`` returns ``(A_d, B_d)`` to rounding error (checked, to
+        1e-8 relative).
+        """
+        Ad, Bd = np.array(Ad, dtype=np.float64), np.array(Bd, dtype=np.float64)
+        if Ad.ndim != 2 or Ad.shape[0] != Ad.shape[1] or Bd.ndim != 2 or Bd.shape[0] != Ad.shape[0]:
+            raise ValueError(f"from_discrete needs Ad (N, N) and Bd (N, M); got Ad {Ad.shape} and Bd {Bd.shape}")
+        _check_timing(dt, horizon, 10)
+        eig = np.linalg.eigvals(Ad)
+        bad = eig[(np.abs(eig.imag) <= 1e-12 * max(1.0, np.abs(eig).max())) & (eig.real <= 0)]
+        if bad.size:
+            raise ValueError(
+                f"from_discrete: A_d has eigenvalue(s) {', '.join(f'{v.real:.3g}' for v in bad)} on the closed negative "
+                "real axis, so it has no real matrix logarithm: no continuous LTI system with zero-order hold gives "
+                "it (a sampled system never has a zero or negative real eigenvalue)"
+            )
+        n, m = Bd.shape
+        blk = np.eye(n + m)
+        blk[:n, :n], blk[:n, n:] = Ad, Bd
+        L = scipy.linalg.logm(blk) / float(dt)
+        L = np.real_if_close(L, tol=1e6)
+        if np.iscomplexobj(L):
+            raise ValueError("from_discrete: the matrix logarithm of [[A_d, B_d], [0, I]] is not real")
+        system = cls(L[:n, :n], L[:n, n:], dt=dt, horizon=horizon)
+        Ad2, Bd2 = system.discretize()
+        scale = max(1.0, np.abs(Ad).max(), np.abs(Bd).max())
+        if not (np.abs(Ad2 - Ad).max() <= 1e-8 * scale and np.abs(Bd2 - Bd).max() <= 1e-8 * scale):
+            raise ValueError("from_discrete: the continuous system found does not reproduce (A_d, B_d); "
+                             "A_d is too ill-conditioned for the matrix logarithm")
+        return system
 
     def _sample_initial(self, rng: np.random.Generator, n: int) -> np.ndarray:
         return rng.uniform(-1.0, 1.0, size=(n, self.state_dim))

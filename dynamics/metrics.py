@@ -14,6 +14,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from .base import as_array
+
 if TYPE_CHECKING:
     from .base import ControlSystem
 
@@ -22,6 +24,7 @@ Array = Any
 
 def target_loss(y_T: Array, yf: Array) -> Array:
     """Per-task target loss ``mean_i (y_T[i] - yf[i])**2``: (B, N), (B, N) -> (B,)."""
+    y_T, yf = as_array(y_T, "y_T"), as_array(yf, "yf")
     if tuple(y_T.shape) != tuple(yf.shape) or len(y_T.shape) != 2:
         raise ValueError(f"target_loss needs y_T and yf of equal shape (B, N); got {tuple(y_T.shape)} and {tuple(yf.shape)}")
     return ((y_T - yf) ** 2).mean(-1) if isinstance(y_T, torch.Tensor) else np.mean((np.asarray(y_T) - np.asarray(yf)) ** 2, axis=-1)
@@ -32,6 +35,7 @@ def energy(u: Array, dt: float, dx: float = 1.0) -> Array:
 
     ``dx`` is the spatial quadrature weight for a PDE control field (1 for ODEs).
     """
+    u = as_array(u, "u")
     if len(u.shape) != 3:
         raise ValueError(f"energy needs u of shape (B, T, M); got {tuple(u.shape)}")
     if isinstance(u, torch.Tensor):

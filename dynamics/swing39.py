@@ -75,7 +75,7 @@ class Swing39(ControlSystem):
 
     def _solve_power_flow(self) -> np.ndarray:
         """Newton's method for θ*_2..10 with θ_1 = 0: ``P_i - P_e,i(θ*) = 0``, i = 2..10."""
-        from ._backend import NumpyOps
+        from .ops import NumpyOps
 
         KG, KB = self._net["prefault"]
         th = np.zeros(self.n_gen - 1)
@@ -94,7 +94,7 @@ class Swing39(ControlSystem):
 
     def power_flow_residual(self) -> float:
         """``max_i |P_i - P_e,i(θ*)|`` over generators 2–10 at the computed equilibrium (p.u.)."""
-        from ._backend import NumpyOps
+        from .ops import NumpyOps
 
         full = np.concatenate([[0.0], self.theta_eq])
         return float(np.max(np.abs((self.P - self.electrical_power(full[None], NumpyOps)[0])[1:])))
@@ -118,7 +118,7 @@ class Swing39(ControlSystem):
 
         RK4 on the fault-on network with zero control, ``fault_steps`` steps of ``tau/40``.
         """
-        from ._backend import NumpyOps
+        from .ops import NumpyOps
 
         tau = np.asarray(tau, dtype=np.float64).reshape(-1)
         if tau.size == 0 or not np.all(np.isfinite(tau)) or np.any(tau < 0):

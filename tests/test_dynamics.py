@@ -8,7 +8,7 @@ import scipy.integrate
 import torch
 
 import dynamics
-from dynamics._backend import NumpyOps
+from dynamics.ops import NumpyOps
 
 ODE_SYSTEMS = [n for n in dynamics.names() if n != "burgers"]
 
@@ -147,3 +147,182 @@ def test_pendulum_and_nonaffine_fields() -> None:
     f = m.rhs(np.array([[0.5, 1.0]]), np.array([[0.3, -0.2]]), NumpyOps)
     np.testing.assert_allclose(f, [[0.5, np.sin(0.5) - 0.5 + 0.09 - 0.04]])
     assert dynamics.make("rank_deficient").control_dim == 2
+
+
+# ----------------------------------------------------------------------------- own systems
+class _Saturated(dynamics.ControlSystem):
+    """A pendulum with a tanh actuator, written as a user would (module-level: picklable)."""
+
+    name, state_dim, control_dim, horizon, dt = "saturated", 2, 1, 12, 0.05
+
+    def __init__(self, a: float = 1.5) -> None:
+        self.a, self.params = float(a), {"a": float(a)}
+
+    def rhs(self, y, u, ns):
+        th, om = y[:, 0:1], y[:, 1:2]
+        return ns.cat([om, -9.81 * ns.sin(th) + self.a * ns.tanh(u[:, 0:1] / self.a)])
+
+    def _sample_initial(self, rng, n):
+        return rng.uniform(-1, 1, size=(n, 2))
+
+    def _sample_controls(self, rng, n):
+        return rng.normal(0, 1, size=(n, self.horizon, 1))
+
+
+class _Broadcasting(_Saturated):
+    """Returns only the acceleration, shape (B, 1) for N = 2: broadcast, it would be wrong."""
+
+    def rhs(self, y, u, ns):
+        return -9.81 * ns.sin(y[:, 0:1]) + u[:, 0:1]
+
+
+_X = np.array([[0.3, 1.7, 0.05], [0.9, 0.2, 1.2]])  # inside every function's domain (arcsin: |x| < 1 after /2)
+
+
+@pytest.mark.parametrize("fn", dynamics.ops.UNARY)
+def test_ops_unary_agree_in_numpy_torch_casadi(fn: str) -> None:
+    import casadi as ca
+
+    x = _X / 2 if fn in ("arcsin", "arccos") else _X
+    want = getattr(dynamics.ops.NumpyOps, fn)(x)
+    got_t = getattr(dynamics.ops.TorchOps, fn)(torch.tensor(x)).numpy()
+    sym = ca.SX.sym("x", 1, 3)
+    f = ca.Function("f", [sym], [getattr(dynamics.ops.CasadiOps, fn)(sym)])
+    got_c = np.vstack([np.asarray(f(row[None])) for row in x])
+    np.testing.assert_allclose(got_t, want, rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(got_c, want, rtol=1e-14, atol=1e-15)
+    assert want.shape == x.shape  # elementwise
+
+
+def test_ops_binary_and_structure_agree() -> None:
+    import casadi as ca
+
+    a, b = _X, _X[::-1] - 0.5
+    cases = {
+        "arctan2": lambda ns, p, q: ns.arctan2(p, q), "minimum": lambda ns, p, q: ns.minimum(p, q),
+        "maximum": lambda ns, p, q: ns.maximum(p, 0.4), "clip": lambda ns, p, q: ns.clip(p, 0.25, 1.0),
+        "sum": lambda ns, p, q: ns.sum(p), "cat": lambda ns, p, q: ns.cat([p, q]),
+        "matmul": lambda ns, p, q: ns.matmul(p, ns.const(np.arange(6.0).reshape(3, 2), p)),
+    }
+    np.testing.assert_allclose(cases["arctan2"](dynamics.ops.NumpyOps, a, b), np.arctan2(a, b))
+    np.testing.assert_allclose(cases["sum"](dynamics.ops.NumpyOps, a, b), a.sum(1, keepdims=True))
+    for name, f in cases.items():
+        want = f(dynamics.ops.NumpyOps, a, b)
+        got_t = f(dynamics.ops.TorchOps, torch.tensor(a), torch.tensor(b)).numpy()
+        p, q = ca.SX.sym("p", 1, 3), ca.SX.sym("q", 1, 3)
+        fc = ca.Function("f", [p, q], [f(dynamics.ops.CasadiOps, p, q)])
+        got_c = np.vstack([np.asarray(fc(r[None], s[None])) for r, s in zip(a, b)])
+        np.testing.assert_allclose(got_t, want, rtol=1e-14, err_msg=name)
+        np.testing.assert_allclose(got_c, want, rtol=1e-14, err_msg=name)
+    assert dynamics.ops.namespace_of(torch.zeros(1)) is dynamics.ops.TorchOps
+    assert dynamics.ops.namespace_of(ca.SX.sym("x")) is dynamics.ops.CasadiOps
+    assert dynamics.ops.namespace_of(np.zeros(1)) is dynamics.ops.NumpyOps
+
+
+def test_own_system_works_everywhere() -> None:
+    """A subclass written with the public namespace: NumPy, torch and CasADi give one model,
+    and the data and tasks streams work on it."""
+    system = _Saturated().validate()
+    data = system.dataset(3, seed=0, cache=False)
+    y_t = system.simulate(torch.tensor(data.y[:, 0]), torch.tensor(data.u))
+    np.testing.assert_allclose(y_t.numpy(), data.y, atol=1e-12)
+    step = system.casadi_step()
+    np.testing.assert_allclose(np.asarray(step(data.y[0, 3], data.u[0, 3])).ravel(), data.y[0, 4], atol=1e-12)
+    # the known answer at a point: θ'' = -g sin θ + a tanh(u / a)
+    f = system.rhs(np.array([[0.5, 2.0]]), np.array([[3.0]]), dynamics.ops.NumpyOps)
+    np.testing.assert_allclose(f, [[2.0, -9.81 * np.sin(0.5) + 1.5 * np.tanh(2.0)]])
+
+
+def test_rhs_of_the_wrong_shape_is_refused() -> None:
+    """An rhs returning (B, 1) for N = 2 raises instead of being broadcast into wrong dynamics,
+    in every backend and in validate()."""
+    bad = _Broadcasting()
+    with pytest.raises(ValueError, match=r"must return dy/dt of shape \(B, N\) = \(3, 2\).*returned shape \(3, 1\)"):
+        bad.simulate(np.zeros((3, 2)), np.zeros((3, 12, 1)))
+    with pytest.raises(ValueError, match=r"returned shape \(1, 1\)"):
+        bad.step(torch.zeros(1, 2, dtype=torch.float64), torch.zeros(1, 1, dtype=torch.float64))
+    with pytest.raises(ValueError, match=r"returned shape \(1, 1\)"):
+        bad.casadi_step()
+    with pytest.raises(ValueError, match=r"returned shape \(2, 1\)"):
+        bad.validate()
+
+
+def test_validate_names_the_bad_attribute() -> None:
+    system = _Saturated()
+    system.horizon = 0
+    with pytest.raises(ValueError, match=r"horizon must be a positive int; got 0"):
+        system.validate()
+    system = _Saturated()
+    system.dt = float("nan")
+    with pytest.raises(ValueError, match=r"dt must be a positive number of seconds; got nan"):
+        system.validate()
+
+
+def test_make_builds_a_system_from_module_and_factory(tmp_path, monkeypatch) -> None:
+    (tmp_path / "my_systems.py").write_text(
+        "import dynamics\n\n"
+        "class Cart(dynamics.ControlSystem):\n"
+        "    name, state_dim, control_dim, horizon, dt = 'cart', 2, 1, 5, 0.1\n"
+        "    def __init__(self, mass=1.0):\n"
+        "        self.mass, self.params = float(mass), {'mass': float(mass)}\n"
+        "    def rhs(self, y, u, ns):\n"
+        "        return ns.cat([y[:, 1:2], u[:, 0:1] / self.mass])\n"
+        "    def _sample_initial(self, rng, n):\n"
+        "        return rng.uniform(-1, 1, (n, 2))\n"
+        "    def _sample_controls(self, rng, n):\n"
+        "        return rng.normal(0, 1, (n, self.horizon, 1))\n\n"
+        "def make(mass=1.0):\n"
+        "    return Cart(mass)\n\n"
+        "def not_a_system():\n"
+        "    return 3\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    system = dynamics.make("my_systems:make", mass=2.0)
+    assert system.name == "cart" and system.params == {"mass": 2.0}
+    assert dynamics.make("my_systems:Cart").params == {"mass": 1.0}
+    y = system.simulate(np.zeros((1, 2)), np.ones((1, 5, 1)))  # x'' = 1/2: x(t) = t²/4
+    np.testing.assert_allclose(y[0, -1], [0.25 * 0.5**2, 0.5 * 0.5], atol=1e-12)
+    with pytest.raises(ValueError, match=r"unknown parameter\(s\) masss .*valid parameters: mass=1.0"):
+        dynamics.make("my_systems:make", masss=2.0)
+    with pytest.raises(ValueError, match=r"module 'my_systems' has no attribute 'nope'"):
+        dynamics.make("my_systems:nope")
+    with pytest.raises(ValueError, match=r"must return a dynamics.ControlSystem; it returned int"):
+        dynamics.make("my_systems:not_a_system")
+    with pytest.raises(ValueError, match=r"cannot import module 'no_such_module_here'.*PYTHONPATH"):
+        dynamics.make("no_such_module_here:make")
+
+
+def test_nonfinite_parameter_is_refused_at_make() -> None:
+    """``gamma=nan`` names the parameter (it used to surface later as non-finite tasks)."""
+    with pytest.raises(ValueError, match=r"parameter gamma of 'kuramoto' must be a finite number; got nan"):
+        dynamics.make("kuramoto", gamma=float("nan"))
+    with pytest.raises(ValueError, match=r"parameter c of 'oscillator' must be a finite number; got inf"):
+        dynamics.make("oscillator", c=float("inf"))
+
+
+def test_lists_are_accepted_as_states_and_controls() -> None:
+    """Nested lists give the same numbers as arrays (they used to raise AttributeError)."""
+    system = dynamics.make("oscillator")
+    y0, u = [[0.5, -0.2]], [[[0.1]] * system.horizon]
+    want = system.simulate(np.array(y0), np.array(u))
+    np.testing.assert_array_equal(system.simulate(y0, u), want)
+    np.testing.assert_array_equal(system.step(y0, [[0.1]]), want[:, 1])
+    scores = dynamics.evaluate(system, y0, [[0.0, 0.0]], u)
+    np.testing.assert_allclose(scores["target_loss"], np.mean(want[:, -1] ** 2, axis=1))
+    np.testing.assert_allclose(dynamics.energy(u, system.dt), [system.horizon * system.dt * 0.01])
+    np.testing.assert_allclose(dynamics.target_loss([[1.0, 2.0]], [[0.0, 0.0]]), [2.5])
+    with pytest.raises(ValueError, match=r"y0 must be an array of numbers"):
+        system.simulate([[0.5], [1.0, 2.0]], u)
+
+
+def test_read_only_cache_folder_does_not_stop_dataset(tmp_path, monkeypatch) -> None:
+    """A cache folder that cannot be written costs the cache, not the data: a warning, and the
+    same data as without a cache. (The folder lies below a regular file, so that the write
+    fails even for root; a read-only folder fails the same way for other users.)"""
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("SEDC_CACHE_DIR", str(blocker / "cache"))
+    system = dynamics.make("oscillator")
+    with pytest.warns(RuntimeWarning, match="could not write the dataset cache"):
+        data = system.dataset(5, seed=3)
+    np.testing.assert_array_equal(data.y, system.dataset(5, seed=3, cache=False).y)

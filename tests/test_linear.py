@@ -69,3 +69,46 @@ def test_linear_cards_are_linear_systems() -> None:
     assert isinstance(rd, dynamics.LinearSystem) and np.linalg.matrix_rank(rd.B) == 1
     assert isinstance(dynamics.make("oscillator"), dynamics.LinearSystem)
     assert not isinstance(dynamics.make("oscillator_cubic"), dynamics.LinearSystem)
+
+
+def test_discrete_statespace_is_refused_with_the_conversion() -> None:
+    """A discrete StateSpace is not read as continuous (its A_d would become expm(A_d dt)):
+    it is refused, and the message names the conversion."""
+    dss = control.c2d(_random_system(5).to_statespace(), 0.1, method="zoh")
+    with pytest.raises(ValueError, match=r"discrete-time one with dt = 0.1 s.*LinearSystem.from_discrete\(ss.A, ss.B, dt=ss.dt"):
+        dynamics.LinearSystem.from_statespace(dss)
+    with pytest.raises(ValueError, match=r"unspecified sampling time \(dt=True\)"):
+        dynamics.LinearSystem.from_statespace(control.ss([[0.5]], [[1.0]], [[1.0]], [[0.0]], True))
+
+
+@pytest.mark.parametrize("seed", [0, 6])
+def test_from_discrete_round_trips_a_sampled_system(seed: int) -> None:
+    """The conversion the refusal names: the continuous system is recovered, and its exact
+    discretization gives back the discrete matrices to rounding error."""
+    system = _random_system(seed)
+    dss = control.c2d(system.to_statespace(), system.dt, method="zoh")
+    back = dynamics.LinearSystem.from_discrete(dss.A, dss.B, dt=dss.dt, horizon=system.horizon)
+    Ad, Bd = back.discretize()
+    np.testing.assert_allclose(Ad, dss.A, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(Bd, dss.B, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(back.A, system.A, atol=1e-9)
+    np.testing.assert_allclose(back.B, system.B, atol=1e-9)
+
+
+def test_from_discrete_refuses_a_matrix_no_sampling_gives() -> None:
+    with pytest.raises(ValueError, match=r"eigenvalue\(s\) -0.5 on the closed negative real axis"):
+        dynamics.LinearSystem.from_discrete([[-0.5]], [[1.0]], dt=0.1)
+
+
+def test_transfer_function_goes_through_control_ss() -> None:
+    """1/(s² + 0.5 s + 1) as a transfer function: the realisation of control.ss, whose
+    characteristic polynomial is the denominator."""
+    tf = control.tf([1.0], [1.0, 0.5, 1.0])
+    system = dynamics.LinearSystem.from_statespace(tf, dt=0.05, horizon=40)
+    ss = control.ss(tf)
+    np.testing.assert_array_equal(system.A, ss.A)
+    np.testing.assert_array_equal(system.B, ss.B)
+    np.testing.assert_allclose(np.poly(system.A), [1.0, 0.5, 1.0], atol=1e-12)
+    assert (system.dt, system.horizon) == (0.05, 40)
+    with pytest.raises(ValueError, match=r"needs a control.StateSpace or control.TransferFunction; got ndarray"):
+        dynamics.LinearSystem.from_statespace(np.eye(2))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 import dynamics
-from dynamics._backend import NumpyOps
+from dynamics.ops import NumpyOps
 from dynamics.swing39 import load_constants
 
 
