@@ -9,8 +9,8 @@ import numpy as np
 import scipy.linalg
 import torch
 
-from dynamics import ControlSystem
-from dynamics._backend import CasadiOps
+from dynamics import ControlSystem, LinearSystem, Trajectories
+from dynamics.ops import CasadiOps
 
 PRESETS = ("smoke", "cpu", "paper")
 
@@ -20,6 +20,43 @@ def check_preset(preset: str) -> str:
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; expected one of {', '.join(PRESETS)}")
     return preset
+
+
+def check_system(system: Any, who: str, linear: bool = False) -> Any:
+    """Validate the ``system`` a controller is built for: a `dynamics.ControlSystem` (a
+    `dynamics.LinearSystem` when ``linear``). A python-control model (``StateSpace``,
+    ``TransferFunction``) gets the fix in the message: wrap it with
+    ``dynamics.LinearSystem.from_statespace``, which also fixes the control interval and
+    horizon that python-control's models do not carry."""
+    if type(system).__module__.split(".")[0] == "control":
+        raise ValueError(
+            f"{who} needs a dynamics.{'LinearSystem' if linear else 'ControlSystem'}; got a python-control "
+            f"{type(system).__name__}. Wrap it first: dynamics.LinearSystem.from_statespace(sys, dt=..., horizon=...) "
+            "(continuous time; for a discrete-time model dynamics.LinearSystem.from_discrete(sys.A, sys.B, dt=sys.dt))"
+        )
+    kind = LinearSystem if linear else ControlSystem
+    if not isinstance(system, kind):
+        raise ValueError(f"{who} needs a dynamics.{kind.__name__}; got {type(system).__name__}"
+                         + (f" {getattr(system, 'name', '')!r}. Use NonlinearMPC for nonlinear systems." if linear and isinstance(system, ControlSystem) else ""))
+    return system
+
+
+def check_data(system: ControlSystem, data: Any, who: str = "fit", full_horizon: bool = False) -> Trajectories:
+    """Validate a training set for ``system``: a `Trajectories` with finite ``y`` (n, T+1, N)
+    and ``u`` (n, T, M), ``N`` and ``M`` those of the system (and ``T`` its horizon when
+    ``full_horizon``). Raises ValueError naming what was expected and what came."""
+    if not isinstance(data, Trajectories):
+        raise ValueError(f"{who} needs a dynamics.Trajectories (y (n, T+1, N), u (n, T, M)); got {type(data).__name__}")
+    T = system.horizon if full_horizon else data.u.shape[1]
+    if data.y.shape[1:] != (T + 1, system.state_dim) or data.u.shape[1:] != (T, system.control_dim):
+        want = f"(n, {T + 1}, {system.state_dim}) and (n, {T}, {system.control_dim})" if full_horizon else \
+            f"state_dim {system.state_dim} and control_dim {system.control_dim}"
+        raise ValueError(f"{who}: data for {system.name} must have {want}; got y {data.y.shape} and u {data.u.shape}")
+    bad = ~(np.isfinite(data.y).all(axis=(1, 2)) & np.isfinite(data.u).all(axis=(1, 2)))
+    if bad.any():
+        raise ValueError(f"{who}: training data must be finite; got NaN or inf values in {int(bad.sum())} of {len(data)} "
+                         f"trajectories (first: row {int(np.flatnonzero(bad)[0])})")
+    return data
 
 
 def check_seed(seed: int) -> int:
@@ -37,9 +74,10 @@ def as_numpy(x: Any) -> np.ndarray:
 
 
 def prepare_tasks(system: ControlSystem, y0: Any, yf: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Validate ``y0``, ``yf`` (both (B, N), finite, equal batch) and return float64 NumPy."""
-    system.check_states(y0, "y0")
-    system.check_states(yf, "yf")
+    """Validate ``y0``, ``yf`` (both (B, N), finite, equal batch; arrays, tensors or lists) and
+    return float64 NumPy."""
+    y0 = system.check_states(y0, "y0")
+    yf = system.check_states(yf, "yf")
     y0, yf = as_numpy(y0), as_numpy(yf)
     if y0.shape != yf.shape:
         raise ValueError(f"y0 and yf must have the same shape (B, {system.state_dim}); got {y0.shape} and {yf.shape}")
@@ -48,7 +86,7 @@ def prepare_tasks(system: ControlSystem, y0: Any, yf: Any) -> tuple[np.ndarray, 
 
 def prepare_controls(system: ControlSystem, u: Any, batch: int, name: str = "u_init") -> np.ndarray:
     """Validate a (B, T, M) warm start for ``batch`` tasks over the full horizon."""
-    system.check_controls(u, batch=batch, name=name)
+    u = system.check_controls(u, batch=batch, name=name)
     u = as_numpy(u)
     if u.shape[1] != system.horizon:
         raise ValueError(f"{name} must span the horizon T={system.horizon}; got shape {u.shape}")
@@ -84,7 +122,9 @@ class Linearizer:
         n, m = system.state_dim, system.control_dim
         y = ca.SX.sym("y", n)
         u = ca.SX.sym("u", m)
-        f = system.rhs(y.T, u.T, CasadiOps).T
+        f = system.rhs(y.T, u.T, CasadiOps)
+        system.check_rhs_shape(f, y.T)
+        f = f.T
         self._f = ca.Function("f_lin", [y, u], [f, ca.jacobian(f, y), ca.jacobian(f, u)])
 
     def continuous(self, y: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -25,26 +25,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from dynamics import ControlSystem, Trajectories
+from dynamics import ControlSystem
 
 #: Goal relabelling schemes: the final state only, or the final state mixed with future states.
 RELABELS = ("final", "future")
-
-
-def check_data(system: ControlSystem, data: Trajectories) -> Trajectories:
-    """Validate a training set for ``system``: a `Trajectories` with finite ``y`` (n, T+1, N)
-    and ``u`` (n, T, M), ``N`` and ``M`` those of the system. Raises ValueError otherwise."""
-    if not isinstance(data, Trajectories):
-        raise ValueError(f"fit needs a dynamics.Trajectories (y (n, T+1, N), u (n, T, M)); got {type(data).__name__}")
-    n, T1, N = data.y.shape
-    if N != system.state_dim or data.u.shape[2] != system.control_dim:
-        raise ValueError(
-            f"data for {system.name} must have state_dim {system.state_dim} and control_dim "
-            f"{system.control_dim}; got y {data.y.shape} and u {data.u.shape}"
-        )
-    if not (np.isfinite(data.y).all() and np.isfinite(data.u).all()):
-        raise ValueError("training data must be finite; got NaN or inf values")
-    return data
 
 
 def split_trajectories(n: int, fraction: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:

@@ -13,7 +13,7 @@ import torch
 from dynamics import ControlSystem, Plan, Trajectories
 
 from . import _policy
-from ._common import check_preset, check_seed, prepare_tasks
+from ._common import check_data, check_preset, check_seed, check_system, prepare_tasks
 
 
 @dataclass(frozen=True)
@@ -104,7 +104,7 @@ class BehaviourCloning:
     """
 
     def __init__(self, system: ControlSystem, preset: str = "cpu", seed: int = 0, config: BCConfig | None = None, **overrides: Any) -> None:
-        self.system = system
+        self.system = check_system(system, "BehaviourCloning")
         self.seed = check_seed(seed)
         self.preset = preset
         self.config: BCConfig = make_config(BCConfig(), PRESETS, preset, config, overrides)
@@ -118,7 +118,7 @@ class BehaviourCloning:
         """Fit the policy by regression on ``data`` (y (n, T+1, N), u (n, T, M)); no simulator
         calls. Returns ``self``."""
         start = time.perf_counter()
-        data = _policy.check_data(self.system, data)
+        data = check_data(self.system, data, "BehaviourCloning.fit")
         cfg = self.config
         rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(0,)))
         train, val = _policy.split_trajectories(len(data), cfg.validation_fraction, rng)

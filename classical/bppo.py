@@ -14,7 +14,7 @@ from torch import nn
 from dynamics import ControlSystem, Plan, Trajectories
 
 from . import _policy
-from ._common import check_seed
+from ._common import check_data, check_seed, check_system
 from .bc import BCConfig, BehaviourCloning, make_config, run_policy
 
 
@@ -176,7 +176,7 @@ class BPPO:
         bc_config: BCConfig | None = None,
         **overrides: Any,
     ) -> None:
-        self.system = system
+        self.system = check_system(system, "BPPO")
         self.seed = check_seed(seed)
         self.preset = preset
         self.config: BPPOConfig = make_config(BPPOConfig(), PRESETS, preset, config, overrides)
@@ -198,7 +198,7 @@ class BPPO:
         """Behaviour cloning, Q evaluation and clipped policy improvement on ``data`` (y (n, T+1, N),
         u (n, T, M)) only; no simulator calls. Returns ``self``."""
         start = time.perf_counter()
-        data = _policy.check_data(self.system, data)
+        data = check_data(self.system, data, "BPPO.fit")
         cfg, bcfg = self.config, self.bc.config
         self.bc.fit(data)
         beta = self.bc.policy

@@ -9,7 +9,7 @@ import numpy as np
 
 from dynamics import ControlSystem, Plan, Trajectories
 
-from ._common import prepare_tasks
+from ._common import check_system, prepare_tasks
 
 
 class DataDrivenMinimumEnergy:
@@ -37,7 +37,7 @@ class DataDrivenMinimumEnergy:
     """
 
     def __init__(self, system: ControlSystem, rtol: float = 1e-10) -> None:
-        self.system, self.rtol = system, float(rtol)
+        self.system, self.rtol = check_system(system, "DataDrivenMinimumEnergy"), float(rtol)
         self._data: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def fit(self, data: Trajectories) -> "DataDrivenMinimumEnergy":

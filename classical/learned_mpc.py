@@ -12,7 +12,7 @@ from torch import nn
 
 from dynamics import ControlSystem, Plan, Trajectories
 
-from ._common import advance, check_preset, check_seed, prepare_tasks
+from ._common import advance, check_data, check_preset, check_seed, check_system, prepare_tasks
 
 #: Preset sizes: hidden width, training-epoch cap, L-BFGS iterations (first solve, replans),
 #: replanning period as a fraction of the horizon.
@@ -100,7 +100,7 @@ class LearnedMPC:
         width: int | None = None,
         epochs: int | None = None,
     ) -> None:
-        self.system = system
+        self.system = check_system(system, "LearnedMPC")
         self.preset, self.seed = check_preset(preset), check_seed(seed)
         cfg = dict(PRESETS[preset])
         if width is not None:
@@ -117,10 +117,7 @@ class LearnedMPC:
     def fit(self, data: Trajectories) -> "LearnedMPC":
         """Train the forward model on ``data`` (needs at least 3 trajectories); returns ``self``."""
         s = self.system
-        if not isinstance(data, Trajectories):
-            raise ValueError(f"LearnedMPC.fit needs dynamics.Trajectories; got {type(data).__name__}")
-        if data.y.shape[2] != s.state_dim or data.u.shape[2] != s.control_dim:
-            raise ValueError(f"data has y {data.y.shape}, u {data.u.shape}; expected N={s.state_dim}, M={s.control_dim}")
+        data = check_data(s, data, "LearnedMPC.fit")
         if len(data) < 3:
             raise ValueError(f"LearnedMPC.fit needs at least 3 trajectories (train/validation/test); got {len(data)}")
         rng = np.random.default_rng(self.seed)

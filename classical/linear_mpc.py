@@ -11,7 +11,7 @@ import numpy as np
 
 from dynamics import ControlSystem, LinearSystem, Plan, Trajectories
 
-from ._common import Linearizer, prepare_tasks
+from ._common import Linearizer, check_system, prepare_tasks
 
 _OK = ("optimal", "optimal_inaccurate")
 #: OSQP's polishing option (renamed in OSQP 1.0)
@@ -60,6 +60,7 @@ class LinearMPC:
         terminal: str = "hard",
         terminal_weight: float = 1e4,
     ) -> None:
+        check_system(system, "LinearMPC")
         if mode not in ("open-loop", "receding"):
             raise ValueError(f"mode must be 'open-loop' or 'receding'; got {mode!r}")
         if terminal not in ("hard", "soft"):

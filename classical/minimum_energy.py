@@ -10,7 +10,7 @@ import scipy.linalg
 
 from dynamics import LinearSystem, Plan, Trajectories
 
-from ._common import prepare_tasks
+from ._common import check_system, prepare_tasks
 
 
 def discrete_gramian(Ad: np.ndarray, Bd: np.ndarray, T: int) -> np.ndarray:
@@ -79,11 +79,7 @@ class MinimumEnergy:
     """
 
     def __init__(self, system: LinearSystem, mode: str = "discrete", rtol: float = 1e-12) -> None:
-        if not isinstance(system, LinearSystem):
-            raise ValueError(
-                f"MinimumEnergy needs a dynamics.LinearSystem (dy/dt = A y + B u); got {type(system).__name__} "
-                f"{getattr(system, 'name', '')!r}. Use NonlinearMPC for nonlinear systems."
-            )
+        check_system(system, "MinimumEnergy", linear=True)
         if mode not in ("discrete", "continuous"):
             raise ValueError(f"mode must be 'discrete' or 'continuous'; got {mode!r}")
         self.system, self.mode, self.rtol = system, mode, float(rtol)

@@ -10,7 +10,7 @@ import numpy as np
 
 from dynamics import ControlSystem, Plan, Trajectories, energy, target_loss
 
-from ._common import check_preset, check_seed, prepare_controls, prepare_tasks
+from ._common import check_preset, check_seed, check_system, prepare_controls, prepare_tasks
 
 #: IPOPT iteration cap per solve for each preset: SX models (ODE cards), MX models (burgers).
 MAX_ITER = {"smoke": 30, "cpu": 300, "paper": 3000}
@@ -97,7 +97,7 @@ class NonlinearMPC:
             raise ValueError(f"terminal must be 'hard' or 'soft'; got {terminal!r}")
         if not terminal_weight > 0:
             raise ValueError(f"terminal_weight must be positive; got {terminal_weight!r}")
-        self.system, self.mode, self.terminal = system, mode, terminal
+        self.system, self.mode, self.terminal = check_system(system, "NonlinearMPC"), mode, terminal
         self.terminal_weight = float(terminal_weight)
         self.preset, self.seed = check_preset(preset), check_seed(seed)
         self._max_iter = None if max_iter is None else int(max_iter)

@@ -10,10 +10,32 @@ import numpy as np
 
 from dynamics import ControlSystem, LinearSystem, Plan, Trajectories, energy, target_loss
 
-from ._common import Linearizer, advance, check_preset, check_seed, prepare_tasks
+from ._common import Linearizer, advance, check_data, check_preset, check_seed, check_system, prepare_tasks
 
 #: Tuning sizes per preset: (training tasks, ω grid points, ζ values, κ values).
 TUNING = {"smoke": (4, 4, (0.0, 0.7), (0.0,)), "cpu": (16, 7, (0.0, 0.35, 0.7, 1.0, 1.5), (0.0, 0.05, 0.2)), "paper": (64, 11, (0.0, 0.35, 0.7, 1.0, 1.5), (0.0, 0.02, 0.05, 0.1, 0.2))}
+
+
+def _check_gains(gains: Any) -> tuple[float, float, float]:
+    """``(Kp, Ki, Kd)``: three finite numbers >= 0, else ValueError naming what came."""
+    try:
+        values = tuple(float(g) for g in gains)
+    except (TypeError, ValueError):
+        raise ValueError(f"PID gains must be (Kp, Ki, Kd), three finite numbers >= 0; got {gains!r}") from None
+    if len(values) != 3 or not all(np.isfinite(v) and v >= 0 for v in values):
+        raise ValueError(f"PID gains must be (Kp, Ki, Kd), three finite numbers >= 0; got {gains!r}")
+    return values  # type: ignore[return-value]
+
+
+def _check_limit(u_limit: Any, M: int) -> np.ndarray:
+    """A positive limit (a number or one per control; ``inf`` for none) as an (M,) array."""
+    try:
+        lim = np.broadcast_to(np.asarray(u_limit, dtype=float), (M,)).copy()
+    except (TypeError, ValueError):
+        raise ValueError(f"PID u_limit must be a positive number or {M} of them (inf: no limit); got {u_limit!r}") from None
+    if np.isnan(lim).any() or (lim <= 0).any():
+        raise ValueError(f"PID u_limit must be a positive number or {M} of them (inf: no limit); got {u_limit!r}")
+    return lim
 
 
 class PID:
@@ -57,7 +79,9 @@ class PID:
     ``ζ``, ``κ`` values; the fine grid multiplies the best ``ω`` and ``ζ`` by
     ``2^{-1/2}, 1, 2^{1/2}``. Preset sizes (tasks, ω points, ζ values, κ values): smoke (4, 4,
     2, 1), cpu (16, 7, 5, 3), paper (64, 11, 5, 5). Gains may instead be given as
-    ``gains=(Kp, Ki, Kd)``, and `fit` then only sets ``u_limit``.
+    ``gains=(Kp, Ki, Kd)``, three finite numbers >= 0, and `fit` then only sets ``u_limit``.
+    Bad input (other gains, a non-positive ``u_limit``, training data with NaN, a python-control
+    model in place of a `dynamics.ControlSystem`) raises ``ValueError`` at once.
 
     ``plan`` runs the loop against ``system`` (the plant): ``Plan.u`` (B, T, M) the applied
     controls, ``y_pred`` (B, T+1, N) the realised trajectory; ``info``: ``status`` per task
@@ -74,11 +98,13 @@ class PID:
         preset: str = "cpu",
         seed: int = 0,
     ) -> None:
-        self.system = system
+        self.system = check_system(system, "PID")
         self.preset, self.seed = check_preset(preset), check_seed(seed)
+        if isinstance(energy_weight, bool) or not isinstance(energy_weight, (int, float)) or not np.isfinite(energy_weight) or energy_weight < 0:
+            raise ValueError(f"PID energy_weight must be a finite number >= 0; got {energy_weight!r}")
         self.energy_weight = float(energy_weight)
-        self.gains = None if gains is None else tuple(float(g) for g in gains)
-        self.u_limit = None if u_limit is None else np.broadcast_to(np.asarray(u_limit, dtype=float), (system.control_dim,)).copy()
+        self.gains = None if gains is None else _check_gains(gains)
+        self.u_limit = None if u_limit is None else _check_limit(u_limit, system.control_dim)
         N, M = system.state_dim, system.control_dim
         if isinstance(system, LinearSystem):
             A, B = system.A, system.B
@@ -159,11 +185,8 @@ class PID:
     # ------------------------------------------------------------------ API
     def fit(self, data: Trajectories) -> "PID":
         """Set ``u_limit`` from ``data`` and, unless gains were given, tune them on its tasks."""
-        if not isinstance(data, Trajectories):
-            raise ValueError(f"PID.fit needs dynamics.Trajectories; got {type(data).__name__}")
+        data = check_data(self.system, data, "PID.fit", full_horizon=True)
         s = self.system
-        if data.y.shape[1:] != (s.horizon + 1, s.state_dim) or data.u.shape[2] != s.control_dim:
-            raise ValueError(f"data has y {data.y.shape}, u {data.u.shape}; expected (n, {s.horizon + 1}, {s.state_dim}) and (n, {s.horizon}, {s.control_dim})")
         if self.u_limit is None:
             self.u_limit = 10.0 * np.abs(data.u).max(axis=(0, 1))
             self.u_limit[self.u_limit == 0] = np.inf

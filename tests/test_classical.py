@@ -293,3 +293,41 @@ def test_registry_builds_documented_modes() -> None:
     assert classical.from_name("oracle", osc).mode == "open-loop"
     assert classical.from_name("linear-mpc", osc).mode == "receding"
     assert isinstance(classical.from_name("min-energy", osc), MinimumEnergy)
+
+
+def test_pid_gains_must_be_three_numbers() -> None:
+    """``gains=(1, 2)`` is refused at construction (it used to fail later in a matmul)."""
+    system = dynamics.make("oscillator")
+    with pytest.raises(ValueError, match=r"gains must be \(Kp, Ki, Kd\), three finite numbers >= 0; got \(1, 2\)"):
+        PID(system, gains=(1, 2))
+    with pytest.raises(ValueError, match=r"got \(1.0, nan, 0.0\)"):
+        PID(system, gains=(1.0, float("nan"), 0.0))
+    with pytest.raises(ValueError, match=r"u_limit must be a positive number"):
+        PID(system, gains=(1.0, 0.0, 0.0), u_limit=0.0)
+    assert PID(system, gains=[4, 0, 2]).gains == (4.0, 0.0, 2.0)
+
+
+def test_pid_fit_refuses_nan_data() -> None:
+    system = dynamics.make("oscillator")
+    data = system.dataset(6, seed=0, cache=False)
+    y = data.y.copy()
+    y[4, 2, 1] = np.nan
+    with pytest.raises(ValueError, match=r"PID.fit: training data must be finite; got NaN or inf values in 1 of 6 trajectories \(first: row 4\)"):
+        PID(system).fit(dynamics.Trajectories(y, data.u))
+
+
+@pytest.mark.parametrize("ctrl", [MinimumEnergy, PID, LinearMPC])
+@pytest.mark.parametrize("kind", ["StateSpace", "TransferFunction"])
+def test_python_control_models_get_the_fix(ctrl, kind: str) -> None:
+    """Given a python-control model directly, a controller says how to wrap it."""
+    import control
+
+    model = dynamics.make("oscillator").to_statespace()
+    model = model if kind == "StateSpace" else control.tf([1.0], [1.0, 0.5, 1.0])
+    with pytest.raises(ValueError, match=rf"{ctrl.__name__} needs a dynamics\.\w+; got a python-control {kind}\. "
+                                         r"Wrap it first: dynamics\.LinearSystem\.from_statespace\(sys, dt=\.\.\., horizon=\.\.\.\)"):
+        ctrl(model)
+    # the fix works: the wrapped model plans
+    system = dynamics.LinearSystem.from_statespace(model, dt=0.1, horizon=20)
+    y0, yf = system.tasks(2, seed=0)
+    assert ctrl(system).fit(system.dataset(8, seed=0, cache=False)).plan(y0, yf).u.shape == (2, 20, system.control_dim)
