@@ -2,14 +2,21 @@
 
 Subcommands: compare, sweep, ablate, linear-check, dmd-gamma, dmd-order, noise, swing, report.
 Run ``python -m comparisons <subcommand> --help`` for each one's options.
+
+Every usage error — argparse's own, and every bad value found before the work starts (an
+unknown system or method, a bad ``--param``, ``--budget``, ``--seeds`` or ``--tasks-file``, an
+output folder that cannot be written) — prints ``error: ...`` and exits with code 2. Ctrl-C
+stops cleanly with exit code 130, after saying what is on disk and how to resume.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import shlex
 import sys
+import zipfile
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -19,44 +26,76 @@ import dynamics
 
 from . import experiments
 from . import methods as registry
-from .harness import compare, markdown_table
+from .harness import check_out, compare, markdown_table
 from .report import SECTIONS, report, stderr_progress
 
 PRESETS = ("smoke", "cpu", "paper")
+
+
+def _int_at_least(low: int, what: str) -> Any:
+    """An argparse type: an int >= ``low`` (0 and negatives are usage errors, never "the default")."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = low - 1
+        if value < low:
+            raise argparse.ArgumentTypeError(f"expected a {what} integer; got {text!r}")
+        return value
+
+    return parse
+
+
+_positive_int = _int_at_least(1, "positive")
+_nonnegative_int = _int_at_least(0, "non-negative")
+
+
+def _value(text: str) -> Any:
+    """``--param``/``--budget`` values: int, then float (finite), then ``true``/``false``, else str."""
+    for cast in (int, float):
+        try:
+            value = cast(text)
+        except ValueError:
+            continue
+        if isinstance(value, float) and not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"expected a finite number; got {text!r}")
+        return value
+    if text.lower() in ("true", "false"):
+        return text.lower() == "true"
+    return text
 
 
 def _param(text: str) -> tuple[str, Any]:
     if "=" not in text:
         raise argparse.ArgumentTypeError(f"--param expects KEY=VALUE; got {text!r}")
     key, value = text.split("=", 1)
-    for cast in (int, float):
-        try:
-            return key, cast(value)
-        except ValueError:
-            pass
-    return key, value
+    if not key:
+        raise argparse.ArgumentTypeError(f"--param expects KEY=VALUE; got {text!r}")
+    try:
+        return key, _value(value)
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"--param {key}: {exc}") from None
 
 
 def _budget_item(text: str) -> tuple[str, Any]:
     if "=" not in text:
         raise argparse.ArgumentTypeError(f"--budget expects FIELD=VALUE with an SEDCConfig field; got {text!r}")
     key, value = text.split("=", 1)
-    if value.lower() in ("true", "false"):
-        return key, value.lower() == "true"
-    return _param(text)
+    try:
+        return key, _value(value)
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"--budget {key}: {exc}") from None
 
 
 def _budget(args: argparse.Namespace) -> dict[str, Any] | None:
-    """``--budget`` pairs as a dict (None when absent); unknown SEDCConfig fields raise ValueError."""
+    """``--budget`` pairs as a dict (None when absent), checked by `methods.check_budget`
+    (unknown fields, bad values, ``train_steps=0``, a device that is not here: ValueError)."""
     pairs = dict(getattr(args, "budget", None) or [])
-    if not pairs:
-        return None
-    import sedc
-
-    unknown = sorted(set(pairs) - set(sedc.field_names()))
-    if unknown:
-        raise ValueError(f"--budget: unknown SEDCConfig field(s) {', '.join(unknown)}; valid fields: {', '.join(sedc.field_names())}")
-    return pairs
+    try:
+        return registry.check_budget(pairs, args.preset)
+    except ValueError as exc:
+        raise ValueError(f"--{exc}") from None
 
 
 def _budget_arg(p: argparse.ArgumentParser) -> None:
@@ -66,32 +105,49 @@ def _budget_arg(p: argparse.ArgumentParser) -> None:
 
 
 def _seeds(args: argparse.Namespace) -> list[int]:
-    if args.seeds:
+    """``--seeds 0,1,2`` (comma-separated non-negative integers, none repeated) or ``--seed``."""
+    if args.seeds is not None:
+        if args.seed is not None:
+            raise ValueError("give either --seed or --seeds, not both")
+        items = [s.strip() for s in args.seeds.split(",")]
         try:
-            return [int(s) for s in args.seeds.split(",") if s.strip()]
-        except ValueError:
-            raise SystemExit(f"error: --seeds expects comma-separated integers; got {args.seeds!r}")
-    return [args.seed]
+            seeds = [_nonnegative_int(s) for s in items]
+        except argparse.ArgumentTypeError:
+            raise ValueError(f"--seeds expects comma-separated non-negative integers such as 0,1,2; got {args.seeds!r}") from None
+        if len(set(seeds)) != len(seeds):
+            raise ValueError(f"--seeds must not repeat a seed; got {args.seeds!r}")
+        return seeds
+    return [0 if args.seed is None else args.seed]
 
 
-def _common(p: argparse.ArgumentParser, out: str) -> None:
+def _common(p: argparse.ArgumentParser, out: str, resume: str | None = None) -> None:
     p.add_argument("--preset", choices=PRESETS, default="cpu", help="model and budget sizes (default: cpu)")
-    p.add_argument("--seed", type=int, default=0, help="seed of training data, methods and tasks (default 0)")
-    p.add_argument("--seeds", default="", help="comma-separated seeds; results aggregate as mean ± SE across seeds")
-    p.add_argument("--tasks", type=int, default=None, help="number of test tasks (default: smoke 4, cpu/paper 50)")
-    p.add_argument("--out", default=out, help=f"output folder (default {out})")
+    p.add_argument("--seed", type=_nonnegative_int, default=None, help="seed of training data, methods and tasks (default 0)")
+    p.add_argument("--seeds", default=None, help="comma-separated seeds; results aggregate as mean ± SE across seeds")
+    p.add_argument("--tasks", type=_positive_int, default=None, help="number of test tasks (default: smoke 4, cpu/paper 50)")
+    p.add_argument("--out", default=out, help=f"output folder (default {out}); checked for writing before any work")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
-    p.add_argument("--threads", type=int, default=None,
+    p.add_argument("--threads", type=_positive_int, default=None,
                    help="torch CPU threads per process (default: 1 with preset smoke, whose tiny networks run fastest "
-                        "on one thread, or with --jobs or --units-at-once > 1; else min(4, CPU count))")
-    p.add_argument("--jobs", type=int, default=1,
+                        "on one thread, or with --jobs or --units-at-once > 1; else min(4, CPUs this process may use))")
+    p.add_argument("--jobs", type=_positive_int, default=1,
                    help="worker processes that train and plan the methods side by side, with the results of "
                         "--jobs 1 (default 1; kuramoto --methods all --preset cpu on two cores: 31 min with --jobs 2, "
                         "the methods' own times add up to 60)")
+    if resume:
+        p.add_argument("--resume", action="store_true", help=resume)
+
+
+RESUME_COMPARE = ("continue the run in --out: keep its finished methods (same settings required) and run only the "
+                  "missing ones; without --resume a reused --out is first cleared of an earlier run's files")
+RESUME_GRID = "resume every row's comparison in --out (see compare --resume)"
 
 
 def _system_args(p: argparse.ArgumentParser, default: str | None) -> None:
-    p.add_argument("--system", default=default, required=default is None, choices=dynamics.names(), help="system card")
+    p.add_argument("--system", default=default, required=default is None, metavar="NAME|MODULE:FACTORY",
+                   help=f"system card ({', '.join(dynamics.names())}) or a system of your own, "
+                        "package.module:factory (a ControlSystem subclass or a function returning one, importable "
+                        "from PYTHONPATH or the current folder; --param values go to it)")
     p.add_argument("--param", type=_param, action="append", default=[], metavar="KEY=VALUE", help="system parameter, e.g. gamma=2")
 
 
@@ -105,49 +161,50 @@ def build_parser() -> argparse.ArgumentParser:
     size = p.add_mutually_exclusive_group()
     size.add_argument("--train-size", type=int, default=None, help="training trajectories (default: 10%% of the paper's size, ≤ 2000 on cpu, 64 on smoke)")
     size.add_argument("--fraction", type=float, default=None, help="training size as a fraction of the paper's size")
-    p.add_argument("--tasks-file", default=None, help=".npz with arrays y0 and yf (B, N): evaluate exactly these tasks")
-    _common(p, "runs/compare")
+    p.add_argument("--tasks-file", default=None, help=".npz with arrays y0 and yf (B, N): evaluate exactly these tasks "
+                                                      "(not with --tasks)")
+    _common(p, "runs/compare", RESUME_COMPARE)
     _budget_arg(p)
 
     p = sub.add_parser("sweep", help="sample efficiency: fractions 1, 5, 10, 20, 100 %% of the full size")
     _system_args(p, "kuramoto")
     p.add_argument("--methods", default="sedc", help="comma-separated methods (default sedc)")
     p.add_argument("--fractions", default="0.01,0.05,0.1,0.2,1.0")
-    _common(p, "runs/sweep")
+    _common(p, "runs/sweep", RESUME_GRID)
     _budget_arg(p)
 
     p = sub.add_parser("ablate", help="full SEDC against w/o DSD, w/o DMD, w/o GSF at 10 %% and 100 %%")
     _system_args(p, "kuramoto")
-    _common(p, "runs/ablate")
+    _common(p, "runs/ablate", RESUME_GRID)
     _budget_arg(p)
 
     p = sub.add_parser("linear-check", help="SEDC and DMD's O1 against the analytic minimum-energy control, per GSF round")
     _system_args(p, "oscillator")
-    p.add_argument("--train-size", type=int, default=None)
+    p.add_argument("--train-size", type=_positive_int, default=None, help="training trajectories")
     _common(p, "runs/linear-check")
     _budget_arg(p)
 
     p = sub.add_parser("dmd-gamma", help="kuramoto γ ∈ {1,2,4}: O1+O2 against O1 only")
-    p.add_argument("--train-size", type=int, default=None)
-    _common(p, "runs/dmd-gamma")
+    p.add_argument("--train-size", type=_positive_int, default=None, help="training trajectories")
+    _common(p, "runs/dmd-gamma", RESUME_GRID)
     _budget_arg(p)
 
     p = sub.add_parser("dmd-order", help="oscillators linear/quadratic/cubic: single U-Net, DMD, O1 only")
-    p.add_argument("--train-size", type=int, default=None)
-    _common(p, "runs/dmd-order")
+    p.add_argument("--train-size", type=_positive_int, default=None, help="training trajectories")
+    _common(p, "runs/dmd-order", RESUME_GRID)
     _budget_arg(p)
 
     p = sub.add_parser("noise", help="observation noise σ ∈ {0, 1e-3, 1e-2, 1e-1} on training states")
     _system_args(p, "kuramoto")
     p.add_argument("--methods", default="sedc")
-    p.add_argument("--train-size", type=int, default=None)
-    _common(p, "runs/noise")
+    p.add_argument("--train-size", type=_positive_int, default=None, help="training trajectories")
+    _common(p, "runs/noise", RESUME_GRID)
     _budget_arg(p)
 
     p = sub.add_parser("swing", help="39-bus grid recovery after a fault")
     p.add_argument("--methods", default="sedc,decision-diffuser,pid,oracle")
-    p.add_argument("--train-size", type=int, default=None)
-    _common(p, "runs/swing")
+    p.add_argument("--train-size", type=_positive_int, default=None, help="training trajectories")
+    _common(p, "runs/swing", RESUME_GRID)
     _budget_arg(p)
 
     p = sub.add_parser("report", help="regenerate docs/results: every table beside the paper's numbers")
@@ -155,7 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"comma-separated subset of {', '.join(SECTIONS)}, or unit names such as main-kuramoto")
     p.add_argument("--resume", action="store_true",
                    help="keep the units already in --out that ran with the same settings and code version; run the rest")
-    p.add_argument("--units-at-once", type=int, default=1,
+    p.add_argument("--units-at-once", type=_positive_int, default=1,
                    help="units run side by side, each in a process of its own, longest first (default 1; on two cores "
                         "use 2, with one torch thread each: the 15 units take 6.2 core-hours, about 3.1 h two at a time)")
     _common(p, "docs/results")
@@ -166,21 +223,41 @@ def _progress(args: argparse.Namespace) -> Any:
     return None if args.quiet else stderr_progress
 
 
+def _tasks_file(system: dynamics.ControlSystem, path: str) -> tuple[np.ndarray, np.ndarray]:
+    """The tasks of a ``--tasks-file``: an .npz archive (``np.savez``) with arrays ``y0`` and
+    ``yf`` of shape (B, N); ValueError for anything else."""
+    if not os.path.exists(path):
+        raise ValueError(f"--tasks-file {path}: no such file; expected an .npz archive with arrays y0 and yf (B, {system.state_dim})")
+    if os.path.isdir(path) or not zipfile.is_zipfile(path):
+        raise ValueError(f"--tasks-file {path} is not an .npz archive; expected one written by "
+                         f"numpy.savez(path, y0=..., yf=...) with arrays of shape (B, {system.state_dim})")
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            if "y0" not in f or "yf" not in f:
+                raise ValueError(f"--tasks-file {path} must hold arrays 'y0' and 'yf'; it holds {sorted(f.files)}")
+            y0, yf = np.asarray(f["y0"], dtype=np.float64), np.asarray(f["yf"], dtype=np.float64)
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"--tasks-file {path} cannot be read as an .npz archive ({exc})") from None
+    except ValueError as exc:
+        if str(exc).startswith("--tasks-file"):
+            raise
+        raise ValueError(f"--tasks-file {path}: arrays y0 and yf must be numeric, saved without pickling ({exc})") from None
+    try:
+        system.check_states(y0, "y0")
+        system.check_states(yf, "yf")
+    except ValueError as exc:
+        raise ValueError(f"--tasks-file {path}: {exc}") from None
+    if y0.shape != yf.shape:
+        raise ValueError(f"--tasks-file {path}: y0 {y0.shape} and yf {yf.shape} differ in shape")
+    return y0, yf
+
+
 def _tasks(system: dynamics.ControlSystem, args: argparse.Namespace, seed: int) -> tuple[np.ndarray, np.ndarray]:
     if getattr(args, "tasks_file", None):
-        with np.load(args.tasks_file, allow_pickle=False) as f:
-            if "y0" not in f or "yf" not in f:
-                raise SystemExit(f"error: {args.tasks_file} must hold arrays 'y0' and 'yf'; it holds {sorted(f.files)}")
-            y0, yf = np.asarray(f["y0"], dtype=np.float64), np.asarray(f["yf"], dtype=np.float64)
-        try:
-            system.check_states(y0, "y0")
-            system.check_states(yf, "yf")
-        except ValueError as exc:
-            raise SystemExit(f"error: {args.tasks_file}: {exc}")
-        if y0.shape != yf.shape:
-            raise SystemExit(f"error: {args.tasks_file}: y0 {y0.shape} and yf {yf.shape} differ in shape")
-        return y0, yf
-    return system.tasks(args.tasks or experiments.TASKS[args.preset], seed=seed)
+        if args.tasks is not None:
+            raise ValueError("give either --tasks N or --tasks-file FILE, not both (the file fixes the number of tasks)")
+        return _tasks_file(system, args.tasks_file)
+    return system.tasks(experiments.TASKS[args.preset] if args.tasks is None else args.tasks, seed=seed)
 
 
 def cmd_compare(args: argparse.Namespace, argv: Sequence[str]) -> int:
@@ -190,14 +267,16 @@ def cmd_compare(args: argparse.Namespace, argv: Sequence[str]) -> int:
         train_size = args.train_size
     elif args.fraction is not None:
         if not 0 < args.fraction <= 1:
-            raise SystemExit(f"error: --fraction must lie in (0, 1]; got {args.fraction}")
+            raise ValueError(f"--fraction must lie in (0, 1]; got {args.fraction}")
         train_size = max(2, int(round(args.fraction * getattr(system, "default_train_size", experiments.PAPER_SIZE))))
     else:
         train_size = experiments.default_train_size(system, args.preset)
     names = registry.resolve(args.methods, system)
     y0, yf = _tasks(system, args, seeds[0])
+    budget = _budget(args)
+    check_out(args.out)
     comp = compare(system, names, train_size, y0, yf, seeds=seeds, preset=args.preset, out=Path(args.out), progress=_progress(args),
-                   jobs=args.jobs, threads=args.threads, budget=_budget(args))
+                   jobs=args.jobs, threads=args.threads, budget=budget, resume=args.resume)
     print(markdown_table(comp.summary["methods"], f"{system.name} — `{_command(argv)}`"))
     print(f"wrote {Path(args.out) / 'results.json'}")
     return 0
@@ -205,6 +284,14 @@ def cmd_compare(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 def _command(argv: Sequence[str]) -> str:
     return "python -m comparisons " + " ".join(shlex.quote(a) for a in argv)
+
+
+def free_cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the OS has one, else the count)."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def set_threads(args: argparse.Namespace) -> int:
@@ -216,7 +303,7 @@ def set_threads(args: argparse.Namespace) -> int:
         raise ValueError(f"--jobs must be a positive integer; got {jobs}")
     n = args.threads if getattr(args, "threads", None) is not None else (
         1 if getattr(args, "preset", "cpu") == "smoke" or jobs > 1 or getattr(args, "units_at_once", 1) > 1
-        else min(4, os.cpu_count() or 1))
+        else min(4, free_cpus()))
     if n < 1:
         raise ValueError(f"--threads must be a positive integer; got {n}")
     args.threads = n
@@ -224,8 +311,25 @@ def set_threads(args: argparse.Namespace) -> int:
     return n
 
 
+def _interrupted(args: argparse.Namespace, argv: Sequence[str]) -> str:
+    """What an interrupted command left on disk, and the command that continues it."""
+    out = Path(args.out)
+    again = _command(list(argv) + ([] if getattr(args, "resume", False) else ["--resume"]))
+    if args.command == "compare":
+        return (f"interrupted: the methods that finished are in {out} (results.json, results.md, controls/, run.json); "
+                f"run only the missing ones with:\n  {again}")
+    if args.command == "report":
+        return f"interrupted: the finished units are in {out / 'units'}; continue with:\n  {again}"
+    if args.command == "linear-check":
+        return f"interrupted: linear-check writes {out / 'results.json'} only when it ends; nothing of this run was saved"
+    return f"interrupted: the finished rows and methods are in {out}/<row>/; continue with:\n  {again}"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``python -m comparisons`` and the ``sedc`` console script."""
+    """Entry point of ``python -m comparisons`` and the ``sedc`` console script.
+
+    Returns 0 on success, 2 for a usage error (a clear ``error: ...`` line on standard error),
+    130 when interrupted (Ctrl-C), after saying what is on disk and how to resume."""
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     try:
@@ -234,49 +338,75 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"\n{_interrupted(args, argv)}", file=sys.stderr, flush=True)
+        return 130
 
 
 def _dispatch(args: argparse.Namespace, argv: Sequence[str]) -> int:
     command = _command(argv)
     out = Path(args.out)
-    seeds = _seeds(args)
-    progress = _progress(args)
-    kw = dict(preset=args.preset, seeds=seeds, n_tasks=args.tasks, progress=progress, jobs=args.jobs, threads=args.threads,
-              budget=_budget(args))
     if args.command == "compare":
         return cmd_compare(args, argv)
-    if args.command == "sweep":
-        system = dynamics.make(args.system, **dict(args.param))
-        fractions = tuple(float(f) for f in args.fractions.split(","))
-        table = experiments.sweep(system, registry.resolve(args.methods, system), out, command, fractions=fractions, **kw)
-    elif args.command == "ablate":
-        table = experiments.ablate(dynamics.make(args.system, **dict(args.param)), out, command, **kw)
-    elif args.command == "linear-check":
-        system = dynamics.make(args.system, **dict(args.param))
+    seeds = _seeds(args)
+    progress = _progress(args)
+    budget = _budget(args) if hasattr(args, "budget") else None
+    kw = dict(preset=args.preset, seeds=seeds, n_tasks=args.tasks, progress=progress, jobs=args.jobs, threads=args.threads,
+              budget=budget)
+    grid = dict(kw, resume=getattr(args, "resume", False))
+    system = dynamics.make(args.system, **dict(args.param)) if hasattr(args, "system") else None
+    if args.command == "linear-check":
+        if not isinstance(system, dynamics.LinearSystem):
+            raise ValueError(f"linear-check needs a LinearSystem (e.g. oscillator, rank_deficient); got {system.name!r}")
+        check_out(out)
         table = experiments.linear_check(system, out, command, preset=args.preset, seed=seeds[0], n_tasks=args.tasks,
                                          train_size=args.train_size, progress=progress,
-                                         jobs=args.jobs, threads=args.threads, budget=kw["budget"])
+                                         jobs=args.jobs, threads=args.threads, budget=budget)
         print(experiments.linear_check_markdown(table))
         print(f"wrote {out / 'results.json'}")
         return 0
-    elif args.command == "dmd-gamma":
-        table = experiments.dmd_gamma(out, command, train_size=args.train_size, **kw)
-    elif args.command == "dmd-order":
-        table = experiments.dmd_order(out, command, train_size=args.train_size, **kw)
-    elif args.command == "noise":
-        system = dynamics.make(args.system, **dict(args.param))
-        table = experiments.noise(system, out, command, methods=registry.resolve(args.methods, system), train_size=args.train_size, **kw)
-    elif args.command == "swing":
-        system = dynamics.make("swing39")
-        table = experiments.swing(out, command, methods=registry.resolve(args.methods, system), train_size=args.train_size, **kw)
-    elif args.command == "report":
+    if args.command == "report":
         sections = tuple(x.strip() for x in args.sections.split(",") if x.strip())
+        check_out(out)
         page = report(out, preset=args.preset, seeds=seeds, n_tasks=args.tasks, sections=sections, progress=progress,
                       jobs=args.jobs, threads=args.threads, resume=args.resume, units_at_once=args.units_at_once)
         print(f"wrote {page}")
         return 0
+    if args.command == "sweep":
+        fractions = _fractions(args.fractions)
+        methods = registry.resolve(args.methods, system)
+        check_out(out)
+        table = experiments.sweep(system, methods, out, command, fractions=fractions, **grid)
+    elif args.command == "ablate":
+        check_out(out)
+        table = experiments.ablate(system, out, command, **grid)
+    elif args.command == "dmd-gamma":
+        check_out(out)
+        table = experiments.dmd_gamma(out, command, train_size=args.train_size, **grid)
+    elif args.command == "dmd-order":
+        check_out(out)
+        table = experiments.dmd_order(out, command, train_size=args.train_size, **grid)
+    elif args.command == "noise":
+        methods = registry.resolve(args.methods, system)
+        check_out(out)
+        table = experiments.noise(system, out, command, methods=methods, train_size=args.train_size, **grid)
+    elif args.command == "swing":
+        methods = registry.resolve(args.methods, dynamics.make("swing39"))
+        check_out(out)
+        table = experiments.swing(out, command, methods=methods, train_size=args.train_size, **grid)
     else:  # argparse restricts the choices; this line is unreachable
         raise ValueError(f"unknown command {args.command!r}")
     print(experiments.grid_markdown(table))
     print(f"wrote {out / 'results.json'}")
     return 0
+
+
+def _fractions(text: str) -> tuple[float, ...]:
+    """``--fractions 0.1,1.0``: comma-separated numbers in (0, 1]."""
+    try:
+        fractions = tuple(float(f) for f in text.split(","))
+    except ValueError:
+        raise ValueError(f"--fractions expects comma-separated numbers in (0, 1]; got {text!r}") from None
+    if not fractions or not all(0 < f <= 1 for f in fractions):
+        raise ValueError(f"--fractions expects comma-separated numbers in (0, 1]; got {text!r}")
+    return fractions

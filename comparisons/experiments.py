@@ -11,6 +11,8 @@ card without one) with preset ``paper``, 5 000 with ``cpu`` and 100 with ``smoke
 
 from __future__ import annotations
 
+import json
+import shutil
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,13 +22,19 @@ import numpy as np
 
 import dynamics
 
-from .harness import compare, fmt, worker_pool, write_json, write_text
+from . import methods as registry
+from .harness import check_out, compare, fmt, worker_pool, write_json, write_text
 from .plots import bar_plot, line_plot, save_figure
 
 PAPER_SIZE = 20_000
 FULL_SIZES = {"smoke": 100, "cpu": 5_000}
 TASKS = {"smoke": 4, "cpu": 50, "paper": 50}
 CPU_TRAIN = 2_000
+
+
+def _tasks(n_tasks: int | None, preset: str) -> int:
+    """``n_tasks``, or the preset's default (`TASKS`) when None (0 is an error, not a default)."""
+    return TASKS[preset] if n_tasks is None else n_tasks
 
 
 def full_size(system: dynamics.ControlSystem, preset: str) -> int:
@@ -69,22 +77,47 @@ def run_grid(
     jobs: int = 1,
     threads: int = 1,
     budget: dict[str, Any] | None = None,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Run every row's comparison and write the grid's results.json and results.md; ``jobs``
     worker processes of ``threads`` torch threads each run a row's methods (`harness.compare`);
-    ``budget``: `sedc.SEDCConfig` fields replacing the preset's in the diffusion methods."""
-    out = Path(out)
+    ``budget``: `sedc.SEDCConfig` fields replacing the preset's in the diffusion methods.
+
+    Each row is a `harness.compare` run in ``out/<row>/``, on disk method by method.
+    ``resume=True`` resumes every row (`harness.RunStore`). A fresh run removes the row folders
+    that an earlier grid in ``out`` listed and this one does not have (and nothing else)."""
+    if isinstance(n_tasks, bool) or not isinstance(n_tasks, (int, np.integer)) or n_tasks < 1:
+        raise ValueError(f"n_tasks must be a positive int; got {n_tasks!r}")
+    out = check_out(out)
+    if not resume:
+        _remove_stale_rows(out, {row.label for row in rows})
     table: dict[str, Any] = {"experiment": name, "command": command, "preset": preset, "seeds": seeds, "n_tasks": n_tasks,
                              **({"budget": dict(budget)} if budget else {}), "rows": {}}
     for row in rows:
         y0, yf = row.tasks if row.tasks is not None else row.system.tasks(n_tasks, seed=task_seed)
         comp = compare(row.system, row.methods, row.train_size, y0, yf, seeds=seeds, preset=preset,
                        out=out / row.label, progress=progress, data_transform=row.data_transform, plots=False,
-                       jobs=jobs, threads=threads, budget=budget)
+                       jobs=jobs, threads=threads, budget=budget, resume=resume)
         table["rows"][row.label] = {"system": row.system.name, "params": row.system.params, "train_size": row.train_size, **row.extra, "methods": comp.summary["methods"]}
     write_json(out / "results.json", table)
     write_text(out / "results.md", grid_markdown(table))
     return table
+
+
+def _remove_stale_rows(out: Path, labels: set[str]) -> None:
+    """Delete the row folders of an earlier grid in ``out`` (listed in its results.json) that
+    are not among ``labels``: they would pass for rows of this run."""
+    path = out / "results.json"
+    try:
+        old = json.loads(path.read_text()) if path.exists() else {}
+    except ValueError:
+        old = {}
+    rows = old.get("rows") if isinstance(old, dict) else None
+    for label in rows if isinstance(rows, dict) else ():
+        folder = out / label
+        ours = folder.resolve().parent == out.resolve() and folder.is_dir()
+        if label not in labels and ours and ((folder / "run.json").exists() or (folder / "results.json").exists()):
+            shutil.rmtree(folder)
 
 
 def grid_markdown(table: dict[str, Any]) -> str:
@@ -124,11 +157,11 @@ def _metric(table: dict[str, Any], label: str, method: str, key: str = "target_l
 def sweep(system: dynamics.ControlSystem, methods: list[str], out: Path, command: str, preset: str = "cpu",
           seeds: list[int] = [0], n_tasks: int | None = None, fractions: tuple[float, ...] = (0.01, 0.05, 0.1, 0.2, 1.0),
           progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
-          budget: dict[str, Any] | None = None) -> dict[str, Any]:
+          budget: dict[str, Any] | None = None, resume: bool = False) -> dict[str, Any]:
     """Sample efficiency: every method at each fraction of the full training size."""
     full = full_size(system, preset)
     rows = [Row(f"{100 * f:g}%", system, methods, max(2, int(round(f * full))), extra={"fraction": f}) for f in fractions]
-    table = run_grid("sweep", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads, budget)
+    table = run_grid("sweep", rows, out, command, preset, seeds, _tasks(n_tasks, preset), seeds[0], progress, jobs, threads, budget, resume)
     sizes = [r.train_size for r in rows]
     series = {m: [_metric(table, r.label, m) or np.nan for r in rows] for m in methods}
     line_plot(out / "sweep.png", sizes, series, f"{system.name}: sample efficiency", "training trajectories", "mean target loss [state units²]", logx=True)
@@ -137,12 +170,12 @@ def sweep(system: dynamics.ControlSystem, methods: list[str], out: Path, command
 
 def ablate(system: dynamics.ControlSystem, out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0],
            n_tasks: int | None = None, progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
-           budget: dict[str, Any] | None = None) -> dict[str, Any]:
+           budget: dict[str, Any] | None = None, resume: bool = False) -> dict[str, Any]:
     """Full SEDC against w/o DSD, w/o DMD, w/o GSF at 10 % and 100 % of the full size."""
     methods = ["sedc", "sedc-no-dsd", "sedc-no-dmd", "sedc-no-gsf"]
     full = full_size(system, preset)
     rows = [Row(f"{100 * f:g}%", system, methods, max(2, int(round(f * full))), extra={"fraction": f}) for f in (0.1, 1.0)]
-    table = run_grid("ablate", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads, budget)
+    table = run_grid("ablate", rows, out, command, preset, seeds, _tasks(n_tasks, preset), seeds[0], progress, jobs, threads, budget, resume)
     bar_plot(out / "ablate.png", [r.label for r in rows], {m: [_metric(table, r.label, m) for r in rows] for m in methods},
              f"{system.name}: ablation", "mean target loss [state units²]")
     return table
@@ -151,14 +184,14 @@ def ablate(system: dynamics.ControlSystem, out: Path, command: str, preset: str 
 def dmd_gamma(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
               gammas: tuple[float, ...] = (1.0, 2.0, 4.0), train_size: int | None = None,
               progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
-              budget: dict[str, Any] | None = None) -> dict[str, Any]:
+              budget: dict[str, Any] | None = None, resume: bool = False) -> dict[str, Any]:
     """Kuramoto coupling γ ∈ {1, 2, 4}: DMD with O1 + O2 (`sedc`) against O1 only (`sedc-linear`)."""
     methods = ["sedc", "sedc-linear"]
     rows = []
     for g in gammas:
         system = dynamics.make("kuramoto", gamma=g)
         rows.append(Row(f"gamma={g:g}", system, methods, train_size or default_train_size(system, preset), extra={"gamma": g}))
-    table = run_grid("dmd-gamma", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads, budget)
+    table = run_grid("dmd-gamma", rows, out, command, preset, seeds, _tasks(n_tasks, preset), seeds[0], progress, jobs, threads, budget, resume)
     line_plot(out / "dmd_gamma.png", list(gammas), {m: [_metric(table, r.label, m) or np.nan for r in rows] for m in methods},
               "kuramoto: DMD modes against coupling γ", "coupling γ [1/s]", "mean target loss [rad²]")
     return table
@@ -166,14 +199,14 @@ def dmd_gamma(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [
 
 def dmd_order(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
               train_size: int | None = None, progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
-              budget: dict[str, Any] | None = None) -> dict[str, Any]:
+              budget: dict[str, Any] | None = None, resume: bool = False) -> dict[str, Any]:
     """Oscillators of order 1, 2, 3: single U-Net (`sedc-no-dmd`), DMD (`sedc`), O1 only (`sedc-linear`)."""
     methods = ["sedc-no-dmd", "sedc", "sedc-linear"]
     rows = []
     for label, name in (("linear", "oscillator"), ("quadratic", "oscillator_quadratic"), ("cubic", "oscillator_cubic")):
         system = dynamics.make(name)
         rows.append(Row(label, system, methods, train_size or default_train_size(system, preset)))
-    table = run_grid("dmd-order", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads, budget)
+    table = run_grid("dmd-order", rows, out, command, preset, seeds, _tasks(n_tasks, preset), seeds[0], progress, jobs, threads, budget, resume)
     bar_plot(out / "dmd_order.png", [r.label for r in rows], {m: [_metric(table, r.label, m) for r in rows] for m in methods},
              "oscillators: DMD against nonlinearity order", "mean target loss [state units²]")
     return table
@@ -182,7 +215,7 @@ def dmd_order(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [
 def noise(system: dynamics.ControlSystem, out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0],
           n_tasks: int | None = None, sigmas: tuple[float, ...] = (0.0, 1e-3, 1e-2, 1e-1), methods: list[str] | None = None,
           train_size: int | None = None, progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
-          budget: dict[str, Any] | None = None) -> dict[str, Any]:
+          budget: dict[str, Any] | None = None, resume: bool = False) -> dict[str, Any]:
     """Observation noise on the training states: ``y_obs = y + σ ε``, ε ~ N(0, I), drawn per
     seed; the controls are kept. Scores re-simulate in the noiseless system as always."""
     methods = methods or ["sedc"]
@@ -194,7 +227,7 @@ def noise(system: dynamics.ControlSystem, out: Path, command: str, preset: str =
             rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7,)))
             return dynamics.Trajectories(data.y + _s * rng.standard_normal(data.y.shape), data.u)
         rows.append(Row(f"sigma={s:g}", system, methods, train_size or default_train_size(system, preset), data_transform=transform, extra={"sigma": s}))
-    table = run_grid("noise", rows, out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads, budget)
+    table = run_grid("noise", rows, out, command, preset, seeds, _tasks(n_tasks, preset), seeds[0], progress, jobs, threads, budget, resume)
     xs = [max(s, 1e-4) for s in sigmas]
     line_plot(out / "noise.png", xs, {m: [_metric(table, r.label, m) or np.nan for r in rows] for m in methods},
               f"{system.name}: observation noise on training states (σ = 0 drawn at 1e-4)", "noise σ [state units]",
@@ -205,12 +238,12 @@ def noise(system: dynamics.ControlSystem, out: Path, command: str, preset: str =
 def swing(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
           methods: list[str] | None = None, train_size: int | None = None,
           progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
-          budget: dict[str, Any] | None = None) -> dict[str, Any]:
+          budget: dict[str, Any] | None = None, resume: bool = False) -> dict[str, Any]:
     """New England 39-bus recovery after a fault: SEDC against DecisionDiffuser and the others."""
     system = dynamics.make("swing39")
     methods = methods or ["sedc", "decision-diffuser", "pid", "oracle"]
     row = Row("swing39", system, methods, train_size or default_train_size(system, preset))
-    table = run_grid("swing", [row], out, command, preset, seeds, n_tasks or TASKS[preset], seeds[0], progress, jobs, threads, budget)
+    table = run_grid("swing", [row], out, command, preset, seeds, _tasks(n_tasks, preset), seeds[0], progress, jobs, threads, budget, resume)
     # frequency deviations of task 0 over time, per method
     from .plots import plt
 
@@ -285,7 +318,11 @@ def linear_check(system: dynamics.LinearSystem, out: Path, command: str, preset:
 
     if not isinstance(system, dynamics.LinearSystem):
         raise ValueError(f"linear-check needs a LinearSystem (e.g. oscillator, rank_deficient); got {system.name!r}")
-    n_tasks = n_tasks or TASKS[preset]
+    n_tasks = _tasks(n_tasks, preset)
+    if isinstance(n_tasks, bool) or not isinstance(n_tasks, (int, np.integer)) or n_tasks < 1:
+        raise ValueError(f"n_tasks must be a positive int; got {n_tasks!r}")
+    out = check_out(out)
+    budget = registry.check_budget(budget, preset)
     y0, yf = system.tasks(n_tasks, seed=seed)
     star = classical.MinimumEnergy(system).plan(y0, yf).u
     j_star = system.energy(star)

@@ -21,11 +21,13 @@ process and run in the calling process after the workers.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import multiprocessing
 import os
 import sys
+import tempfile
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -241,9 +243,183 @@ class Comparison:
     summary: dict[str, Any]
 
 
+#: What a compare run writes into its folder, besides ``controls/<method>.npz``.
+RUN_FILES = ("results.json", "results.md", "run.json")
+#: The figures of `plots.plot_comparison`.
+FIGURES = ("loss_vs_energy.png", "trajectories.png", "heatmaps.png")
+#: A method whose training and planning took at least this long (seconds) has the figures
+#: redrawn as soon as it finishes; quicker ones wait for the end of the run (or its
+#: interruption), so that plotting never costs more than running.
+PLOT_AFTER_SECONDS = 10.0
+PRESETS = ("smoke", "cpu", "paper")
+
+
+def check_out(out: str | os.PathLike) -> Path:
+    """Make sure ``out`` is a folder this process can write, before any work: it may exist
+    (a folder) or not (it is created). Raises ValueError for a file, a path below a file, or a
+    folder that refuses a test file (read-only, no permission)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"output folder {out} is a file; expected a folder (existing or to be created)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=out, prefix=".write-test-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ValueError(f"output folder {out} cannot be written ({exc.strerror or exc}); expected a writable folder") from None
+    return out
+
+
+def _numpy_tasks(system: dynamics.ControlSystem, y0: Any, yf: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Validated float64 NumPy copies of the tasks (arrays, tensors or lists)."""
+    arrays = []
+    for name, x in (("y0", y0), ("yf", yf)):
+        x = system.check_states(x, name)
+        arrays.append(np.array(x.detach().cpu() if hasattr(x, "detach") else x, dtype=np.float64))
+    if arrays[0].shape != arrays[1].shape:
+        raise ValueError(f"y0 and yf must have equal shapes; got {arrays[0].shape} and {arrays[1].shape}")
+    return arrays[0], arrays[1]
+
+
+def _check_seeds(seeds: Iterable[int]) -> list[int]:
+    seeds = list(seeds)
+    if not seeds or any(isinstance(x, bool) or not isinstance(x, (int, np.integer)) or x < 0 for x in seeds):
+        raise ValueError(f"seeds must be a non-empty list of non-negative ints; got {seeds!r}")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds must not repeat; got {seeds!r}")
+    return [int(x) for x in seeds]
+
+
+def _json_round(obj: Any) -> Any:
+    return json.loads(json.dumps(obj, default=_jsonable))
+
+
+class RunStore:
+    """The folder of one compare run, kept up to date as methods finish.
+
+    ``run.json`` records the run's settings (system, parameters, seeds, training size,
+    preset, budget, a SHA-256 of the tasks), its methods and every finished (seed, method)
+    result: status, times and per-task scores. Each finished method of the first seed also
+    leaves ``controls/<method>.npz`` (y0, yf, u, y, target_loss, energy), and every method
+    finished for all seeds has its row in ``results.json`` and ``results.md``. Every write is
+    atomic, so an interrupted run leaves whole files.
+
+    A fresh run (``resume=False``) first removes what an earlier compare run left in the
+    folder — its ``results.json``, ``results.md``, ``run.json``, figures and the
+    ``controls/<method>.npz`` of the methods it lists — and nothing else; a folder whose
+    ``results.json`` is not a compare run's (an experiment grid's) is refused. With
+    ``resume=True`` an earlier run of the same settings is continued: the requested methods
+    run, except the (seed, method) results already recorded, which are kept; methods that
+    finished earlier but are not requested now stay in the tables after the requested ones;
+    an earlier method neither finished nor requested is dropped. Other settings raise
+    ValueError naming the first that differs. Without an earlier run, resuming starts a fresh
+    one.
+    """
+
+    def __init__(self, out: str | os.PathLike, settings: dict[str, Any], names: list[str], resume: bool) -> None:
+        self.out = check_out(out)
+        self.settings = _json_round(settings)
+        old = self._read(self.out / "run.json")
+        if resume and old is not None:
+            for key, value in self.settings.items():
+                if old["settings"].get(key) != value:
+                    raise ValueError(
+                        f"cannot resume the run in {self.out}: it ran with {key} = {old['settings'].get(key)!r}, this one "
+                        f"asks for {value!r}; resume with the same settings, or start afresh without --resume"
+                    )
+            seeds = [str(x) for x in self.settings["seeds"]]
+            finished = [n for n in old["methods"] if all(n in old["results"].get(x, {}) for x in seeds)]
+            self.names = list(names) + [n for n in finished if n not in names]
+            self.records: dict[str, dict[str, Any]] = {
+                x: {n: rec for n, rec in old["results"].get(x, {}).items() if n in self.names} for x in seeds}
+            for name in set(old["methods"]) - set(self.names):  # partly run and not asked for again
+                (self.out / "controls" / f"{name}.npz").unlink(missing_ok=True)
+        else:
+            self._clean(old)
+            self.names, self.records = list(names), {}
+        self._save()
+
+    @staticmethod
+    def _read(path: Path) -> dict[str, Any] | None:
+        if not path.exists():
+            return None
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, ValueError):
+            return None
+        return old if isinstance(old, dict) and {"settings", "methods", "results"} <= set(old) else None
+
+    def _clean(self, old: dict[str, Any] | None) -> None:
+        results = self.out / "results.json"
+        listed = set(old["methods"]) if old else set()
+        if results.exists():
+            try:
+                summary = json.loads(results.read_text())
+            except ValueError:
+                summary = None
+            if not (isinstance(summary, dict) and isinstance(summary.get("methods"), dict) and "rows" not in summary):
+                raise ValueError(f"{self.out} holds a results.json that is not a compare run's (an experiment grid's?); "
+                                 "choose another output folder")
+            listed |= set(summary["methods"])
+        for name in (*RUN_FILES, *FIGURES):
+            (self.out / name).unlink(missing_ok=True)
+        for name in listed:
+            (self.out / "controls" / f"{name}.npz").unlink(missing_ok=True)
+
+    def _save(self) -> None:
+        write_json(self.out / "run.json", {"settings": self.settings, "methods": self.names, "results": self.records})
+
+    def result(self, seed: int, name: str, first: bool) -> MethodResult | None:
+        """The recorded result of ``name`` for ``seed`` (with ``u`` and ``y`` from its controls
+        file for the first seed), or None when it is missing."""
+        rec = self.records.get(str(seed), {}).get(name)
+        if rec is None:
+            return None
+        arr = lambda key: None if rec.get(key) is None else np.asarray(rec[key], dtype=np.float64)  # noqa: E731
+        r = MethodResult(name, rec["status"], arr("target_loss"), arr("energy"), None, None, rec["train_seconds"],
+                         rec["plan_seconds"], {"shared_training": rec["shared_training"]} if rec.get("shared_training") else {})
+        if first:
+            path = self.out / "controls" / f"{name}.npz"
+            try:
+                with np.load(path, allow_pickle=False) as f:
+                    r.u = f["u"] if "u" in f else None
+                    r.y = f["y"] if "y" in f else None
+            except (OSError, ValueError):
+                return None  # the controls are gone: run the method again
+        return r
+
+    def add(self, seed: int, r: MethodResult, first: bool, y0: np.ndarray, yf: np.ndarray) -> None:
+        """Record a finished result: its controls file (first seed), then run.json."""
+        if first:
+            save_controls(self.out / "controls" / f"{r.name}.npz", r, y0, yf)
+        self.records.setdefault(str(seed), {})[r.name] = {
+            "status": r.status, "train_seconds": r.train_seconds, "plan_seconds": r.plan_seconds,
+            "shared_training": r.info.get("shared_training"),
+            "target_loss": None if r.target_loss is None else r.target_loss.tolist(),
+            "energy": None if r.energy is None else r.energy.tolist(),
+        }
+        self._save()
+
+
+def _summary(system: dynamics.ControlSystem, seeds: list[int], y0: np.ndarray, train_size: int, preset: str,
+             budget: dict[str, Any] | None, results: dict[str, list[MethodResult]]) -> dict[str, Any]:
+    """results.json (DESIGN section 3) for the methods in ``results``."""
+    return {
+        "system": system.name,
+        "params": system.params,
+        "seed": seeds[0] if len(seeds) == 1 else seeds,
+        "n_tasks": int(y0.shape[0]),
+        "train_size": int(train_size),
+        "preset": preset,
+        **({"budget": dict(budget)} if budget else {}),
+        "methods": {n: summarize(rs) for n, rs in results.items()},
+    }
+
+
 def compare(
     system: dynamics.ControlSystem,
-    method_names: Iterable[str],
+    method_names: Iterable[str] | str,
     train_size: int,
     y0: np.ndarray,
     yf: np.ndarray,
@@ -256,66 +432,119 @@ def compare(
     jobs: int = 1,
     threads: int = 1,
     budget: dict[str, Any] | None = None,
+    resume: bool = False,
 ) -> Comparison:
     """Train every method on ``system.dataset(train_size, seed)`` and score it on the tasks.
 
-    The tasks ``(y0, yf)`` are the same for every seed and method; for each seed the training
-    data and the methods' own seeds change. Methods that differ only in how they plan
-    (``sedc`` and ``sedc-cl``) are trained once per seed and share the weights (see
-    `run_method`). ``data_transform(data, seed)`` may alter the
-    training data (observation noise, say) before every method sees it. With ``out`` the run
-    writes results.json, results.md, controls/<method>.npz and the PNG plots there.
-    ``jobs > 1`` runs the methods in that many worker processes with ``threads`` torch threads
-    each (see the module docstring); the results are those of ``jobs = 1``. ``budget``:
-    `sedc.SEDCConfig` fields replacing the preset's in every diffusion method (`methods.build`);
-    it is recorded in the summary.
+    ``method_names`` is a list of method names or a comma-separated string (``"sedc,pid"``;
+    ``"all"`` means every method that applies), as on the command line. The tasks ``(y0, yf)``
+    (B, N) are the same for every seed and method; for each seed the training data and the
+    methods' own seeds change. Methods that differ only in how they plan (``sedc`` and
+    ``sedc-cl``) are trained once per seed and share the weights (see `run_method`).
+    ``data_transform(data, seed)`` may alter the training data (observation noise, say)
+    before every method sees it. ``jobs > 1`` runs the methods in that many worker processes
+    with ``threads`` torch threads each (see the module docstring); the results are those of
+    ``jobs = 1``. ``budget``: `sedc.SEDCConfig` fields replacing the preset's in every diffusion
+    method (`methods.build`); it is recorded in the summary.
+
+    Everything is checked before any training: the tasks, the method names, the budget
+    (`methods.check_budget`), every method's construction, and ``out`` (`check_out`).
+
+    With ``out`` each finished method is on disk at once (`RunStore`: ``controls/<method>.npz``,
+    its row in ``results.json`` and ``results.md``, ``run.json``), the figures follow (see
+    `PLOT_AFTER_SECONDS`), and an interruption (``KeyboardInterrupt``) draws the figures of the
+    finished methods before it propagates. ``resume=True`` continues an earlier run of the same
+    settings in ``out``, running only the (seed, method) results it lacks.
     """
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ValueError(f"jobs must be a positive int; got {jobs!r}")
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
         raise ValueError(f"threads must be a positive int; got {threads!r}")
-    system.check_states(y0, "y0")
-    system.check_states(yf, "yf")
-    if y0.shape != yf.shape:
-        raise ValueError(f"y0 and yf must have equal shapes; got {y0.shape} and {yf.shape}")
-    seeds = list(seeds)
-    names = list(method_names)
+    if not isinstance(system, dynamics.ControlSystem):
+        raise ValueError(f"compare needs a dynamics.ControlSystem; got {type(system).__name__}")
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; expected one of {', '.join(PRESETS)}")
+    if isinstance(train_size, bool) or not isinstance(train_size, (int, np.integer)) or train_size < 1:
+        raise ValueError(f"train_size must be a positive int; got {train_size!r}")
+    y0, yf = _numpy_tasks(system, y0, yf)
+    seeds = _check_seeds(seeds)
+    names = registry.resolve(method_names, system)
+    budget = registry.check_budget(budget, preset)
+    for name in names:  # a settings error (ValueError) stops the run before anything trains
+        try:
+            registry.build(name, system, preset, seeds[0], budget)
+        except ValueError as exc:
+            raise ValueError(f"method {name}: {exc}") from None
+        except Exception:  # noqa: BLE001 - any other failure is the method's own, recorded when it runs
+            pass
+    settings = {"system": system.name, "params": system.params, "seeds": seeds, "train_size": int(train_size),
+                "preset": preset, "budget": budget, "n_tasks": int(y0.shape[0]),
+                "tasks_sha256": hashlib.sha256(np.ascontiguousarray(np.stack([y0, yf])).tobytes()).hexdigest()}
+    store = RunStore(out, settings, names, resume) if out is not None else None
+    if store is not None:
+        names = store.names
     results: dict[str, list[MethodResult]] = {n: [] for n in names}
-    for seed in seeds:
-        data = system.dataset(train_size, seed=seed)
-        if data_transform is not None:
-            data = data_transform(data, seed)
-        def report(r: MethodResult, _seed: int = seed) -> None:
-            if progress:
-                tl = f"target loss {r.target_loss.mean():.3g}, energy {r.energy.mean():.3g}, " if r.ok else ""
-                progress(f"[{system.name} seed {_seed}] {r.name}: {tl}train {r.train_seconds:.1f}s, plan {r.plan_seconds:.2f}s, {r.status}")
 
-        if jobs == 1:
-            trained: dict[str, tuple[Any, float, str]] = {}  # models that planning-only variants share
+    def complete() -> dict[str, list[MethodResult]]:
+        return {n: rs for n, rs in results.items() if len(rs) == len(seeds)}
+
+    def write_partial(figures: bool) -> None:
+        done = complete()
+        summary = _summary(system, seeds, y0, train_size, preset, budget, done)
+        write_tables(Comparison(system, y0, yf, done, summary), store.out)
+        if figures and plots and any(rs[0].y is not None for rs in done.values()):
+            from .plots import plot_comparison
+
+            plot_comparison(Comparison(system, y0, yf, done, summary), store.out)
+
+    try:
+        for k, seed in enumerate(seeds):
+            tag = f"[{system.name} seed {seed}]"
+            todo = []
             for name in names:
+                kept = store.result(seed, name, k == 0) if store is not None else None
+                if kept is None:
+                    todo.append(name)
+                else:
+                    results[name].append(kept)
+                    if progress:
+                        progress(f"{tag} {name}: kept from the earlier run in {store.out} (resume), {kept.status}")
+            if not todo:
+                continue
+            data = system.dataset(train_size, seed=seed)
+            if data_transform is not None:
+                data = data_transform(data, seed)
+
+            def finished(r: MethodResult, _seed: int = seed, _first: bool = k == 0) -> None:
+                results[r.name].append(r)
                 if progress:
-                    progress(f"[{system.name} seed {seed}] {name} ...")
-                r = run_method(name, system, data, y0, yf, preset=preset, seed=seed, trained=trained, budget=budget)
-                results[name].append(r)
-                report(r)
-        else:
-            done = _run_parallel(system, names, data, y0, yf, preset, seed, jobs, threads, report,
-                                 (lambda msg: progress(f"[{system.name} seed {seed}] {msg}")) if progress else None, budget)
-            for name in names:
-                results[name].append(done[name])
-    summary = {
-        "system": system.name,
-        "params": system.params,
-        "seed": seeds[0] if len(seeds) == 1 else seeds,
-        "n_tasks": int(y0.shape[0]),
-        "train_size": int(train_size),
-        "preset": preset,
-        **({"budget": dict(budget)} if budget else {}),
-        "methods": {n: summarize(rs) for n, rs in results.items()},
-    }
+                    tl = f"target loss {r.target_loss.mean():.3g}, energy {r.energy.mean():.3g}, " if r.ok else ""
+                    progress(f"[{system.name} seed {_seed}] {r.name}: {tl}train {r.train_seconds:.1f}s, plan {r.plan_seconds:.2f}s, {r.status}")
+                if store is not None:
+                    store.add(_seed, r, _first, y0, yf)
+                    write_partial(figures=r.train_seconds + r.plan_seconds >= PLOT_AFTER_SECONDS)
+
+            if jobs == 1:
+                trained: dict[str, tuple[Any, float, str]] = {}  # models that planning-only variants share
+                for name in todo:
+                    if progress:
+                        progress(f"{tag} {name} ...")
+                    finished(run_method(name, system, data, y0, yf, preset=preset, seed=seed, trained=trained, budget=budget))
+            else:
+                _run_parallel(system, todo, data, y0, yf, preset, seed, jobs, threads, finished,
+                              (lambda msg, _t=tag: progress(f"{_t} {msg}")) if progress else None, budget)
+    except KeyboardInterrupt:
+        if store is not None:
+            write_partial(figures=True)
+        raise
+    summary = _summary(system, seeds, y0, train_size, preset, budget, results)
     comp = Comparison(system, y0, yf, results, summary)
-    if out is not None:
-        write_outputs(comp, Path(out), plots=plots)
+    if store is not None:
+        write_tables(comp, store.out)
+        if plots:
+            from .plots import plot_comparison
+
+            plot_comparison(comp, store.out)
     return comp
 
 
@@ -382,7 +611,8 @@ def _run_parallel(system: dynamics.ControlSystem, names: list[str], data: dynami
     groups = sorted(_groups(system, builtin, preset, seed, budget), key=lambda g: reg[g[0]].family != "diffusion")
     done: dict[str, MethodResult] = {}
     announce = f"[{system.name} seed {seed}]" if progress else None
-    with worker_pool(min(jobs, max(len(groups), 1)), threads) as pool:
+    pool = worker_pool(min(jobs, max(len(groups), 1)), threads)
+    try:
         futures = {pool.submit(_run_group, system, g, data, y0, yf, preset, seed, announce, budget): g for g in groups}
         for fut in as_completed(futures):
             try:
@@ -392,6 +622,14 @@ def _run_parallel(system: dynamics.ControlSystem, names: list[str], data: dynami
             for r in rs:
                 done[r.name] = r
                 report(r)
+    except KeyboardInterrupt:
+        # stop at once: the workers' unfinished groups are lost, the finished ones are recorded
+        workers = list(getattr(pool, "_processes", {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in workers:
+            proc.terminate()
+        raise
+    pool.shutdown()
     trained: dict[str, tuple[Any, float, str]] = {}
     for name in extra:
         if progress:
@@ -401,12 +639,18 @@ def _run_parallel(system: dynamics.ControlSystem, names: list[str], data: dynami
     return done
 
 
-def write_outputs(comp: Comparison, out: Path, plots: bool = True) -> None:
-    """results.json, results.md, controls/<method>.npz (first seed) and the plots."""
-    out.mkdir(parents=True, exist_ok=True)
+def write_tables(comp: Comparison, out: Path) -> None:
+    """results.json and results.md of ``comp`` (atomic writes)."""
     write_json(out / "results.json", comp.summary)
     title = f"{comp.system.name}: {comp.summary['n_tasks']} tasks, {comp.summary['train_size']} training trajectories, preset {comp.summary['preset']}, seed {comp.summary['seed']}"
     write_text(out / "results.md", markdown_table(comp.summary["methods"], title))
+
+
+def write_outputs(comp: Comparison, out: Path, plots: bool = True) -> None:
+    """results.json, results.md, controls/<method>.npz (first seed) and the plots of a finished
+    comparison (`compare` writes these itself as methods finish)."""
+    out = check_out(out)
+    write_tables(comp, out)
     for name, rs in comp.results.items():
         save_controls(out / "controls" / f"{name}.npz", rs[0], comp.y0, comp.yf)
     if plots:

@@ -100,6 +100,41 @@ def resolve(spec: str | list[str], system: dynamics.ControlSystem) -> list[str]:
     return out
 
 
+def check_budget(budget: dict[str, Any] | None, preset: str = "cpu") -> dict[str, Any] | None:
+    """Validate `sedc.SEDCConfig` overrides for the diffusion methods before anything trains:
+    every key a field, every value of the field's kind (the config's own checks, e.g.
+    ``learning_rate`` positive and finite), ``train_steps`` at least 1 (0 would plan with an
+    untrained model), and a ``device`` that exists here (``cuda`` needs
+    ``torch.cuda.is_available()``). Raises ValueError naming the field, what it expects and
+    what came; returns the budget (None when empty)."""
+    if not budget:
+        return None
+    import sedc
+
+    budget = dict(budget)
+    try:
+        sedc.make_config(preset, **budget)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"budget: {exc}") from None
+    steps = budget.get("train_steps")
+    if steps is not None and steps < 1:
+        raise ValueError(f"budget: train_steps must be at least 1 (0 plans with an untrained model); got {steps!r}")
+    if "device" in budget:
+        import torch
+
+        device = budget["device"]
+        try:
+            dev = torch.device(device)
+        except (TypeError, RuntimeError) as exc:
+            raise ValueError(f"budget: device must be a torch device such as 'cpu' or 'cuda'; got {device!r} ({exc})") from None
+        if dev.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(f"budget: device={device!r} asks for a GPU, but torch finds no CUDA device here "
+                             "(torch.cuda.is_available() is False); use device=cpu")
+        if dev.type not in ("cpu", "cuda"):
+            raise ValueError(f"budget: device must be 'cpu' or 'cuda'; got {device!r}")
+    return budget
+
+
 def build(name: str, system: dynamics.ControlSystem, preset: str = "cpu", seed: int = 0,
           budget: dict[str, Any] | None = None) -> Any:
     """The controller for method ``name`` on ``system``. ``budget``: `sedc.SEDCConfig` fields

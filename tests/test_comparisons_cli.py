@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import time
 from pathlib import Path
 
@@ -241,3 +242,173 @@ def test_full_report_on_smoke(tmp_path) -> None:
     page = (tmp_path / "r" / "README.md").read_text()
     for title in ("Main comparison", "Summary", "Ablation", "Sample efficiency", "coupling", "nonlinearity order", "noise", "MPC against SEDC"):
         assert title in page
+
+
+# ----------------------------------------------------------------------------- bad input
+def _usage_error(args: list[str], capsys) -> str:
+    """Run the command line; it must stop with exit code 2 (argparse's own errors or ours) and
+    an ``error:`` line. Returns standard error."""
+    try:
+        code = cli.main(args + ["--quiet"])
+    except SystemExit as exc:  # argparse
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2, (code, err)
+    assert "error:" in err
+    return err
+
+
+def _tasks_npz(tmp_path: Path) -> Path:
+    system = dynamics.make("oscillator")
+    y0, yf = system.tasks(2, seed=0)
+    np.savez(tmp_path / "tasks.npz", y0=y0, yf=yf)
+    return tmp_path / "tasks.npz"
+
+
+BAD_INPUT = {
+    # name: (extra arguments, what the message must say)
+    "tasks-0": (["--tasks", "0"], r"--tasks: expected a positive integer; got '0'"),
+    "tasks-beside-tasks-file": (["--tasks", "3", "--tasks-file", "{tasks}"], r"either --tasks N or --tasks-file FILE, not both"),
+    "seeds-empty": (["--seeds", ""], r"--seeds expects comma-separated non-negative integers such as 0,1,2; got ''"),
+    "param-nan": (["--param", "c=nan"], r"--param c: expected a finite number; got 'nan'"),
+    "tasks-file-missing": (["--tasks-file", "{tmp}/nowhere.npz"], r"--tasks-file .*nowhere.npz: no such file; expected an .npz archive"),
+    "tasks-file-text": (["--tasks-file", "{text}"], r"--tasks-file .*tasks.txt is not an .npz archive; expected one written by numpy.savez"),
+    "budget-train-steps-abc": (["--budget", "train_steps=abc"], r"--budget: train_steps must be a non-negative int; got 'abc'"),
+    "budget-train-steps-negative": (["--budget", "train_steps=-5"], r"--budget: train_steps must be a non-negative int; got -5"),
+    "budget-train-steps-0": (["--budget", "train_steps=0"], r"--budget: train_steps must be at least 1 \(0 plans with an untrained model\); got 0"),
+    "budget-learning-rate-nan": (["--budget", "learning_rate=nan"], r"--budget learning_rate: expected a finite number; got 'nan'"),
+    "budget-device-cuda": (["--budget", "device=cuda"], r"--budget: device='cuda' asks for a GPU, but torch finds no CUDA device here"),
+    "out-is-a-file": (["--out", "{text}"], r"output folder .*tasks.txt is a file; expected a folder"),
+    "fraction-out-of-range": (["--fraction", "2"], r"--fraction must lie in \(0, 1\]; got 2.0"),  # was exit code 1
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_INPUT))
+def test_bad_input_is_a_usage_error_before_any_work(case: str, tmp_path, capsys) -> None:
+    """Each bad input of the list: exit code 2, a message naming what was expected and what
+    came, and nothing run or written (the output folder is not even created)."""
+    import torch
+
+    if case == "budget-device-cuda" and torch.cuda.is_available():
+        pytest.skip("a CUDA device is present")
+    (tmp_path / "tasks.txt").write_text("0.1 0.2\n0.3 0.4\n")
+    fill = {"tasks": str(_tasks_npz(tmp_path)), "tmp": str(tmp_path), "text": str(tmp_path / "tasks.txt")}
+    extra, message = BAD_INPUT[case]
+    extra = [a.format(**fill) for a in extra]
+    out = [] if "--out" in extra else ["--out", str(tmp_path / "run")]
+    err = _usage_error(["compare", "--system", "oscillator", "--methods", "sedc,pid", "--preset", "smoke", *out, *extra], capsys)
+    assert re.search(message, err), err
+    assert not (tmp_path / "run").exists()
+
+
+def test_every_subcommand_exits_2_on_a_usage_error(tmp_path, capsys) -> None:
+    """The same code for argparse's errors and ours, in every subcommand that takes the option."""
+    for sub in ("sweep", "ablate", "noise", "linear-check"):
+        assert "--seeds" in _usage_error([sub, "--preset", "smoke", "--seeds", "1,,2", "--out", str(tmp_path / sub)], capsys)
+        assert not (tmp_path / sub).exists()
+    assert "--jobs: expected a positive integer" in _usage_error(["dmd-gamma", "--jobs", "0"], capsys)
+    assert "unknown system 'nope'" in _usage_error(["sweep", "--system", "nope"], capsys)
+    assert "either --seed or --seeds" in _usage_error(["swing", "--seed", "1", "--seeds", "1,2"], capsys)
+
+
+# ----------------------------------------------------------------------------- own systems, interruption
+OWN_SYSTEM = '''
+import dynamics
+
+
+class Damped(dynamics.ControlSystem):
+    """x1' = x2, x2' = -x1 - mu tanh(x2) + u: an oscillator with smooth (tanh) friction."""
+
+    name, state_dim, control_dim, horizon, dt = "damped", 2, 1, 15, 0.1
+
+    def __init__(self, mu=0.5):
+        self.mu, self.params = float(mu), {"mu": float(mu)}
+
+    def rhs(self, y, u, ns):
+        return ns.cat([y[:, 1:2], -y[:, 0:1] - self.mu * ns.tanh(y[:, 1:2]) + u[:, 0:1]])
+
+    def _sample_initial(self, rng, n):
+        return rng.uniform(-1, 1, (n, 2))
+
+    def _sample_controls(self, rng, n):
+        return rng.normal(0, 1, (n, self.horizon, 1))
+
+
+def make(mu=0.5):
+    return Damped(mu)
+'''
+
+
+def _env(**extra: str) -> dict[str, str]:
+    import os
+
+    return {**os.environ, "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg", **extra}
+
+
+def test_compare_runs_a_system_defined_outside_the_package(tmp_path) -> None:
+    """``--system mypkg.mod:make --param mu=0.2`` on a module the toolkit has never seen,
+    importable only through PYTHONPATH, in a fresh process."""
+    import subprocess
+    import sys
+
+    pkg = tmp_path / "lib" / "mypkg"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "mod.py").write_text(OWN_SYSTEM)
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "comparisons", "compare", "--system", "mypkg.mod:make", "--param", "mu=0.2",
+                           "--methods", "pid,oracle,sedc", "--preset", "smoke", "--tasks", "2", "--out", str(out), "--quiet"],
+                          cwd=tmp_path, env=_env(PYTHONPATH=str(tmp_path / "lib")), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((out / "results.json").read_text())
+    assert summary["system"] == "damped" and summary["params"] == {"mu": 0.2}
+    assert {n: e["status"] for n, e in summary["methods"].items()} == {"pid": "ok", "oracle": "ok", "sedc": "ok"}
+    assert summary["methods"]["oracle"]["target_loss"] < 1e-12  # the true-model optimum reaches the target
+    _check_png(out / "trajectories.png")
+
+
+def test_interrupt_after_the_first_method_leaves_it_on_disk_and_resume_continues(tmp_path, capsys) -> None:
+    """SIGINT to a real ``compare`` while its second method trains: exit 130, the first
+    method's row and controls readable, a message naming ``--resume``; resuming runs only what
+    is missing and keeps the first method's numbers."""
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    args = ["compare", "--system", "oscillator", "--methods", "pid,sedc", "--preset", "cpu", "--tasks", "3",
+            "--train-size", "100", "--threads", "1", "--out", str(out)]
+    proc = subprocess.Popen([sys.executable, "-m", "comparisons", *args, "--quiet"], cwd=tmp_path, env=_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    try:
+        while time.time() < deadline and proc.poll() is None:
+            try:
+                if "pid" in json.loads((out / "results.json").read_text())["methods"]:
+                    break
+            except (OSError, ValueError, KeyError):
+                pass
+            time.sleep(0.2)
+        assert proc.poll() is None, f"compare ended before it could be interrupted:\n{proc.stderr.read()[-3000:]}"
+        time.sleep(1.0)  # sedc is training now
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err[-3000:]
+    assert "--resume" in err and "Traceback" not in err
+    summary = json.loads((out / "results.json").read_text())
+    assert list(summary["methods"]) == ["pid"] and summary["methods"]["pid"]["status"] == "ok"
+    system = dynamics.make("oscillator")
+    with np.load(out / "controls" / "pid.npz") as f:
+        y = system.simulate(f["y0"], f["u"])
+        np.testing.assert_allclose(summary["methods"]["pid"]["target_loss"], np.mean((y[:, -1] - f["yf"]) ** 2, axis=1).mean(), rtol=1e-12)
+    assert not (out / "controls" / "sedc.npz").exists()
+    # resume with another method in place of the interrupted one: pid is kept, min-energy runs
+    assert cli.main([*args[:4], "pid,min-energy", *args[5:], "--resume"]) == 0
+    progress = capsys.readouterr().err
+    assert "pid: kept from the earlier run" in progress and "min-energy ..." in progress and "pid ..." not in progress
+    again = json.loads((out / "results.json").read_text())
+    assert list(again["methods"]) == ["pid", "min-energy"]
+    assert again["methods"]["pid"] == summary["methods"]["pid"]

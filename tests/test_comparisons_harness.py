@@ -4,6 +4,7 @@ tasks files, figures and aggregation over seeds (with small stand-in controllers
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -115,10 +116,12 @@ def test_tasks_file_evaluates_exactly_those_tasks(stand_ins, tmp_path, capsys) -
     assert "| const |" in capsys.readouterr().out
 
 
-def test_tasks_file_with_wrong_dimension_is_refused(stand_ins, tmp_path) -> None:
+def test_tasks_file_with_wrong_dimension_is_refused(stand_ins, tmp_path, capsys) -> None:
     np.savez(tmp_path / "bad.npz", y0=np.zeros((2, 3)), yf=np.zeros((2, 3)))
-    with pytest.raises(SystemExit, match=r"y0 must have shape \(B, 8\)"):
-        cli.main(["compare", "--system", "kuramoto", "--methods", "const", "--tasks-file", str(tmp_path / "bad.npz"), "--quiet"])
+    assert cli.main(["compare", "--system", "kuramoto", "--methods", "const", "--tasks-file", str(tmp_path / "bad.npz"),
+                     "--out", str(tmp_path / "run"), "--quiet"]) == 2
+    assert re.search(r"y0 must have shape \(B, 8\)", capsys.readouterr().err)
+    assert not (tmp_path / "run").exists()  # refused before anything was written
 
 
 def test_unknown_method_is_a_clear_error(stand_ins, capsys) -> None:
@@ -186,3 +189,204 @@ def test_no_gsf_takes_sedc_weights_from_before_gsf() -> None:
     assert both.summary["methods"]["sedc-no-gsf"]["shared_training"] == "sedc before its GSF rounds"
     with pytest.raises(ValueError, match="initial_copy needs a fitted SEDC model"):
         SEDC(system, preset="smoke").initial_copy()
+
+
+# ----------------------------------------------------------------------------- results that survive
+class _Counted(_Constant):
+    """Counts its trainings (to see what a resumed run skips) and can look at the output folder."""
+
+    fits: list[str] = []
+
+    def __init__(self, system: dynamics.ControlSystem, value: float, look=None) -> None:
+        super().__init__(system, value)
+        self.look = look
+
+    def fit(self, data: dynamics.Trajectories) -> "_Counted":
+        _Counted.fits.append("fit")
+        if self.look is not None:
+            self.look()
+        return self
+
+
+@pytest.fixture()
+def counted():
+    _Counted.fits = []
+    registry.register("counted", lambda s, p, seed: _Counted(s, -0.05))
+    yield _Counted.fits
+    registry.unregister("counted")
+
+
+def test_method_string_is_not_split_into_letters(stand_ins) -> None:
+    """``compare(system, "pid", ...)`` runs pid (it used to run 'p', 'i', 'd'); a comma-separated
+    string is a list of methods, as on the command line; an unknown name stops before training."""
+    system = dynamics.make("oscillator")
+    y0, yf = system.tasks(2, seed=0)
+    assert list(harness.compare(system, "pid", 8, y0, yf, preset="smoke", progress=None).summary["methods"]) == ["pid"]
+    assert list(harness.compare(system, "const, min-energy", 8, y0, yf, progress=None).summary["methods"]) == ["const", "min-energy"]
+    with pytest.raises(ValueError, match=r"unknown method 'pdi'"):
+        harness.compare(system, "pdi", 8, y0, yf, progress=None)
+
+
+def test_compare_accepts_lists_as_tasks(stand_ins) -> None:
+    system = dynamics.make("oscillator")
+    y0, yf = system.tasks(2, seed=0)
+    a = harness.compare(system, ["const"], 8, y0, yf, progress=None).results["const"][0]
+    b = harness.compare(system, ["const"], 8, y0.tolist(), yf.tolist(), progress=None).results["const"][0]
+    np.testing.assert_array_equal(a.target_loss, b.target_loss)
+    np.testing.assert_array_equal(a.y, b.y)
+
+
+def _unwritable_folder(tmp_path) -> "Path | None":
+    """A folder this process cannot write: a read-only one, or (for root, whom modes do not
+    stop) a read-only mount; None if there is none."""
+    import os
+    from pathlib import Path
+
+    ro = tmp_path / "read-only"
+    ro.mkdir()
+    ro.chmod(0o555)
+    for candidate in (ro, Path("/sys"), Path("/proc/sys")):
+        try:
+            (candidate / ".probe").write_text("x")
+            (candidate / ".probe").unlink()
+        except OSError:
+            return candidate
+    os.chmod(ro, 0o755)
+    return None
+
+
+def test_out_that_is_a_file_is_refused_before_any_work(counted, tmp_path) -> None:
+    system = dynamics.make("oscillator")
+    y0, yf = system.tasks(2, seed=0)
+    (tmp_path / "taken").write_text("a file")
+    with pytest.raises(ValueError, match=r"output folder .*taken is a file; expected a folder"):
+        harness.compare(system, ["counted"], 8, y0, yf, out=tmp_path / "taken", progress=None)
+    with pytest.raises(ValueError, match=r"output folder .*taken/sub cannot be written"):
+        harness.compare(system, ["counted"], 8, y0, yf, out=tmp_path / "taken" / "sub", progress=None)
+    assert counted == []  # nothing trained
+
+
+def test_out_that_is_read_only_is_refused_before_any_work(counted, tmp_path) -> None:
+    folder = _unwritable_folder(tmp_path)
+    if folder is None:
+        pytest.skip("no unwritable folder on this machine")
+    system = dynamics.make("oscillator")
+    y0, yf = system.tasks(2, seed=0)
+    with pytest.raises(ValueError, match=r"output folder .* cannot be written .*expected a writable folder"):
+        harness.compare(system, ["counted"], 8, y0, yf, out=folder, progress=None)
+    assert counted == []
+
+
+def test_each_method_is_on_disk_as_soon_as_it_finishes(stand_ins, tmp_path) -> None:
+    """While the second method trains, the first one's row, controls and run record are there."""
+    seen = {}
+
+    def look() -> None:
+        summary = json.loads((tmp_path / "results.json").read_text())
+        with np.load(tmp_path / "controls" / "const.npz") as f:
+            seen.update(rows=list(summary["methods"]), u=f["u"].copy(), files=sorted(f.files))
+        seen["md"] = (tmp_path / "results.md").read_text()
+
+    registry.register("peek", lambda s, p, seed: _Counted(s, 0.0, look))
+    try:
+        comp = harness.compare(dynamics.make("oscillator"), ["const", "peek"], 8, *dynamics.make("oscillator").tasks(2, seed=0),
+                               out=tmp_path, progress=None)
+    finally:
+        registry.unregister("peek")
+    assert seen["rows"] == ["const"] and "| const |" in seen["md"] and "| peek |" not in seen["md"]
+    assert {"y0", "yf", "u", "y", "target_loss", "energy"} <= set(seen["files"])
+    np.testing.assert_array_equal(seen["u"], comp.results["const"][0].u)
+
+
+def test_resume_runs_only_what_is_missing(counted, stand_ins, tmp_path) -> None:
+    system = dynamics.make("oscillator")
+    y0, yf = system.tasks(3, seed=0)
+    first = harness.compare(system, ["counted", "const"], 8, y0, yf, seeds=[0, 1], out=tmp_path, progress=None)
+    assert counted == ["fit", "fit"]  # one training per seed
+    lines: list[str] = []
+    again = harness.compare(system, ["counted", "const", "min-energy"], 8, y0, yf, seeds=[0, 1], out=tmp_path,
+                            progress=lines.append, resume=True)
+    assert counted == ["fit", "fit"]  # nothing trained again
+    assert sum("kept from the earlier run" in line for line in lines) == 4 and any("min-energy ..." in line for line in lines)
+    for name in ("counted", "const"):
+        assert again.summary["methods"][name] == first.summary["methods"][name]
+        np.testing.assert_array_equal(again.results[name][0].u, first.results[name][0].u)
+    assert json.loads((tmp_path / "results.json").read_text())["methods"]["min-energy"]["status"] == "ok"
+    with pytest.raises(ValueError, match=r"cannot resume the run in .*: it ran with train_size = 8, this one asks for 9"):
+        harness.compare(system, ["counted"], 9, y0, yf, seeds=[0, 1], out=tmp_path, progress=None, resume=True)
+    with pytest.raises(ValueError, match=r"it ran with tasks_sha256"):
+        harness.compare(system, ["counted"], 8, yf, y0, seeds=[0, 1], out=tmp_path, progress=None, resume=True)
+
+
+def test_reused_folder_is_cleaned_of_another_run(counted, stand_ins, tmp_path) -> None:
+    """A fresh run removes what an earlier compare left (stale controls of methods it no longer
+    runs, its figures) and nothing else; a folder holding a grid's results is refused."""
+    system = dynamics.make("kuramoto")
+    y0, yf = system.tasks(2, seed=0)
+    harness.compare(system, ["const", "counted"], 4, y0, yf, out=tmp_path, progress=None)
+    assert (tmp_path / "controls" / "counted.npz").exists() and (tmp_path / "heatmaps.png").exists()
+    (tmp_path / "notes.txt").write_text("mine")
+    harness.compare(system, ["const"], 4, y0, yf, out=tmp_path, progress=None, plots=False)
+    assert sorted(p.name for p in (tmp_path / "controls").iterdir()) == ["const.npz"]
+    assert not (tmp_path / "heatmaps.png").exists() and (tmp_path / "notes.txt").read_text() == "mine"
+    assert list(json.loads((tmp_path / "results.json").read_text())["methods"]) == ["const"]
+    grid = tmp_path / "grid"
+    grid.mkdir()
+    (grid / "results.json").write_text(json.dumps({"experiment": "sweep", "rows": {}}))
+    with pytest.raises(ValueError, match=r"holds a results.json that is not a compare run's"):
+        harness.compare(system, ["const"], 4, y0, yf, out=grid, progress=None)
+
+
+def test_every_output_file_has_the_same_permissions(stand_ins, tmp_path) -> None:
+    """JSON, Markdown, NPZ and PNG files all get the mode of a plainly written file (the
+    temporary files of atomic writes are 0600; PNGs were 0644)."""
+    from dynamics.data import file_mode
+
+    system = dynamics.make("kuramoto")
+    harness.compare(system, ["const"], 4, *system.tasks(2, seed=0), out=tmp_path, progress=None)
+    modes = {p.relative_to(tmp_path).as_posix(): p.stat().st_mode & 0o777 for p in tmp_path.rglob("*") if p.is_file()}
+    assert {"results.json", "results.md", "run.json", "controls/const.npz", "trajectories.png", "heatmaps.png"} <= set(modes)
+    assert set(modes.values()) == {file_mode()}, modes
+
+
+# ----------------------------------------------------------------------------- figures
+def test_trajectory_figure_shows_every_state_and_the_controls(stand_ins, tmp_path) -> None:
+    system = dynamics.make("swing39")  # 18 states, 9 controls: small multiples
+    harness.compare(system, ["const", "fails"], 4, *system.tasks(2, seed=0), out=tmp_path, progress=None)
+    titles = [a["title"] for a in _png_axes(tmp_path / "trajectories.png")]
+    assert titles == [f"state y_{i}" for i in range(18)] + [f"control u_{j}" for j in range(9)]
+    heat = _png_axes(tmp_path / "heatmaps.png")
+    assert all(a["xlabel"] == "state component i" for a in heat)  # no talk of burgers off burgers
+
+
+def test_field_figures_name_the_grid_and_show_every_state(stand_ins, tmp_path) -> None:
+    system = dynamics.make("burgers")
+    harness.compare(system, ["const"], 2, *system.tasks(1, seed=0), out=tmp_path, progress=None)
+    axes = _png_axes(tmp_path / "trajectories.png")
+    assert [a["title"] for a in axes] == ["all 128 states at t_f = 1 s", "norm of all 128 controls"]
+    assert all(a["xlabel"].startswith("grid point i") for a in _png_axes(tmp_path / "heatmaps.png"))
+
+
+def test_log_floor_is_stated(stand_ins, tmp_path) -> None:
+    system = dynamics.make("oscillator")
+    harness.compare(system, ["min-energy", "const"], 4, *system.tasks(3, seed=0), out=tmp_path, progress=None)
+    (axes,) = _png_axes(tmp_path / "loss_vs_energy.png")
+    assert "below 1e-16 drawn at 1e-16" in axes["ylabel"]  # min-energy reaches ~1e-30
+    assert "drawn at" not in axes["xlabel"]  # no energy was floored
+
+
+def test_plot_plan(tmp_path) -> None:
+    from comparisons import plot_plan
+    import classical
+
+    system = dynamics.make("rank_deficient")
+    y0, yf = system.tasks(3, seed=0)
+    plans = {"min-energy": classical.MinimumEnergy(system).plan(y0, yf), "zero": dynamics.Plan(np.zeros((3, 20, 2)))}
+    path = plot_plan(system, plans, y0, yf, task=1, path=tmp_path / "plan.png")
+    assert [a["title"] for a in _png_axes(path)] == ["state y_0", "state y_1", "control u_0", "control u_1"]
+    fig = plot_plan(system, plans["min-energy"])  # no y0: the plan's own prediction
+    assert len(fig.axes) == 4
+    with pytest.raises(ValueError, match=r"needs y0 to re-simulate zero's controls: its plan has no y_pred"):
+        plot_plan(system, plans)
+    with pytest.raises(ValueError, match=r"task must be an index in \[0, 3\)"):
+        plot_plan(system, plans, y0, task=3)
