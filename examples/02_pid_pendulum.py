@@ -159,7 +159,7 @@ for name, ls in zip(names, ("--", "-.", "-")):
 axes[2].axvline(theta_hold, color="gray", ls=":", label="asin(u_lim / m g L)")
 axes[2].axhline(tol, color="k", lw=0.5)
 axes[2].set_xlabel("initial angle θ0 [rad]")
-axes[2].set_ylabel("relative final error |θ_T| / θ0 [rad/rad]")
+axes[2].set_ylabel("relative final error |θ_T| / θ0 [rad/rad]\n(log; below 1e-12 drawn at 1e-12)")
 axes[2].set_title("Where the nonlinearity defeats the PID")
 axes[2].legend(fontsize=8)
 fig.suptitle(f"PID on the inverted pendulum (pole placement): Kp = {design[0]:.1f}, Ki = {design[1]:.1f}, Kd = {design[2]:.1f}")

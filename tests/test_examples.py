@@ -44,7 +44,7 @@ def _check_figure(path: Path) -> None:
 
 
 def test_every_issue_example_is_present() -> None:
-    assert [p.name[:2] for p in EXAMPLES] == [f"{i:02d}" for i in range(1, 8)]
+    assert [p.name[:2] for p in EXAMPLES] == [f"{i:02d}" for i in range(1, 9)]
 
 
 @pytest.mark.parametrize("script", EXAMPLES, ids=[p.stem for p in EXAMPLES])
