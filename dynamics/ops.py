@@ -51,35 +51,17 @@ STRUCTURE: tuple[str, ...] = ("cat", "sum", "matmul", "const")
 
 
 class NumpyOps:
-    """NumPy namespace (float64 arrays of shape (B, ...))."""
+    """NumPy namespace (float64 arrays of shape (B, ...)).
+
+    The elementwise functions that are one library call are attached from `_LIBRARY`
+    below the classes; the class body holds the rest."""
 
     name = "numpy"
-    sin, cos, tan = staticmethod(np.sin), staticmethod(np.cos), staticmethod(np.tan)
-    arcsin, arccos, arctan = staticmethod(np.arcsin), staticmethod(np.arccos), staticmethod(np.arctan)
-    sinh, cosh, tanh = staticmethod(np.sinh), staticmethod(np.cosh), staticmethod(np.tanh)
-    exp, log, log1p, sqrt = staticmethod(np.exp), staticmethod(np.log), staticmethod(np.log1p), staticmethod(np.sqrt)
-    abs, sign, square = staticmethod(np.abs), staticmethod(np.sign), staticmethod(np.square)
-    arctan2, minimum, maximum = staticmethod(np.arctan2), staticmethod(np.minimum), staticmethod(np.maximum)
-
-    @staticmethod
-    def clip(x: Any, lo: float, hi: float) -> Any:
-        return np.clip(x, lo, hi)
-
-    @staticmethod
-    def cat(xs: Sequence[Any]) -> Any:
-        return np.concatenate(xs, axis=-1)
-
-    @staticmethod
-    def sum(x: Any) -> Any:
-        return np.sum(x, axis=-1, keepdims=True)
-
-    @staticmethod
-    def matmul(a: Any, b: Any) -> Any:
-        return a @ b
-
-    @staticmethod
-    def const(value: np.ndarray, like: Any) -> Any:
-        return value
+    clip = staticmethod(lambda x, lo, hi: np.clip(x, lo, hi))
+    cat = staticmethod(lambda xs: np.concatenate(xs, axis=-1))
+    sum = staticmethod(lambda x: np.sum(x, axis=-1, keepdims=True))
+    matmul = staticmethod(lambda a, b: a @ b)
+    const = staticmethod(lambda value, like: value)
 
 
 def _tensor_pair(a: Any, b: Any) -> tuple[torch.Tensor, torch.Tensor]:
@@ -90,42 +72,19 @@ def _tensor_pair(a: Any, b: Any) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 class TorchOps:
-    """torch namespace; constants follow the dtype and device of ``like``; differentiable."""
+    """torch namespace; constants follow the dtype and device of ``like``; differentiable.
+
+    The elementwise functions that are one library call are attached from `_LIBRARY`
+    below the classes; the class body holds the rest."""
 
     name = "torch"
-    sin, cos, tan = staticmethod(torch.sin), staticmethod(torch.cos), staticmethod(torch.tan)
-    arcsin, arccos, arctan = staticmethod(torch.asin), staticmethod(torch.acos), staticmethod(torch.atan)
-    sinh, cosh, tanh = staticmethod(torch.sinh), staticmethod(torch.cosh), staticmethod(torch.tanh)
-    exp, log, log1p, sqrt = staticmethod(torch.exp), staticmethod(torch.log), staticmethod(torch.log1p), staticmethod(torch.sqrt)
-    abs, sign, square = staticmethod(torch.abs), staticmethod(torch.sign), staticmethod(torch.square)
-
-    @staticmethod
-    def arctan2(a: Any, b: Any) -> Any:
-        return torch.atan2(*_tensor_pair(a, b))
-
-    @staticmethod
-    def minimum(a: Any, b: Any) -> Any:
-        return torch.minimum(*_tensor_pair(a, b))
-
-    @staticmethod
-    def maximum(a: Any, b: Any) -> Any:
-        return torch.maximum(*_tensor_pair(a, b))
-
-    @staticmethod
-    def clip(x: Any, lo: float, hi: float) -> Any:
-        return torch.clamp(x, lo, hi)
-
-    @staticmethod
-    def cat(xs: Sequence[Any]) -> Any:
-        return torch.cat(list(xs), dim=-1)
-
-    @staticmethod
-    def sum(x: Any) -> Any:
-        return torch.sum(x, dim=-1, keepdim=True)
-
-    @staticmethod
-    def matmul(a: Any, b: Any) -> Any:
-        return a @ b
+    arctan2 = staticmethod(lambda a, b: torch.atan2(*_tensor_pair(a, b)))
+    minimum = staticmethod(lambda a, b: torch.minimum(*_tensor_pair(a, b)))
+    maximum = staticmethod(lambda a, b: torch.maximum(*_tensor_pair(a, b)))
+    clip = staticmethod(lambda x, lo, hi: torch.clamp(x, lo, hi))
+    cat = staticmethod(lambda xs: torch.cat(list(xs), dim=-1))
+    sum = staticmethod(lambda x: torch.sum(x, dim=-1, keepdim=True))
+    matmul = staticmethod(lambda a, b: a @ b)
 
     @staticmethod
     def const(value: np.ndarray, like: Any) -> Any:
@@ -136,40 +95,35 @@ class TorchOps:
 
 
 class CasadiOps:
-    """CasADi namespace on symbolic rows of shape (1, N) (SX or MX)."""
+    """CasADi namespace on symbolic rows of shape (1, N) (SX or MX).
+
+    The elementwise functions that are one library call are attached from `_LIBRARY`
+    below the classes; the class body holds the rest."""
 
     name = "casadi"
-    sin, cos, tan = staticmethod(ca.sin), staticmethod(ca.cos), staticmethod(ca.tan)
-    arcsin, arccos, arctan = staticmethod(ca.asin), staticmethod(ca.acos), staticmethod(ca.atan)
-    sinh, cosh, tanh = staticmethod(ca.sinh), staticmethod(ca.cosh), staticmethod(ca.tanh)
-    exp, log, log1p, sqrt = staticmethod(ca.exp), staticmethod(ca.log), staticmethod(ca.log1p), staticmethod(ca.sqrt)
-    abs, sign = staticmethod(ca.fabs), staticmethod(ca.sign)
-    arctan2, minimum, maximum = staticmethod(ca.atan2), staticmethod(ca.fmin), staticmethod(ca.fmax)
+    square = staticmethod(lambda x: x * x)
+    clip = staticmethod(lambda x, lo, hi: ca.fmin(ca.fmax(x, lo), hi))
+    cat = staticmethod(lambda xs: ca.horzcat(*xs))
+    sum = staticmethod(lambda x: ca.sum2(x))
+    matmul = staticmethod(lambda a, b: ca.mtimes(a, b))
+    const = staticmethod(lambda value, like: ca.DM(np.atleast_2d(value)))
 
-    @staticmethod
-    def square(x: Any) -> Any:
-        return x * x
 
-    @staticmethod
-    def clip(x: Any, lo: float, hi: float) -> Any:
-        return ca.fmin(ca.fmax(x, lo), hi)
-
-    @staticmethod
-    def cat(xs: Sequence[Any]) -> Any:
-        return ca.horzcat(*xs)
-
-    @staticmethod
-    def sum(x: Any) -> Any:
-        return ca.sum2(x)
-
-    @staticmethod
-    def matmul(a: Any, b: Any) -> Any:
-        return ca.mtimes(a, b)
-
-    @staticmethod
-    def const(value: np.ndarray, like: Any) -> Any:
-        return ca.DM(np.atleast_2d(value))
-
+#: The functions that are one library call in a namespace: name -> (NumPy, torch, CasADi)
+#: function names (None where the class above defines its own).
+_LIBRARY: dict[str, tuple[str | None, str | None, str | None]] = {
+    "sin": ("sin", "sin", "sin"), "cos": ("cos", "cos", "cos"), "tan": ("tan", "tan", "tan"),
+    "arcsin": ("arcsin", "asin", "asin"), "arccos": ("arccos", "acos", "acos"), "arctan": ("arctan", "atan", "atan"),
+    "sinh": ("sinh", "sinh", "sinh"), "cosh": ("cosh", "cosh", "cosh"), "tanh": ("tanh", "tanh", "tanh"),
+    "exp": ("exp", "exp", "exp"), "log": ("log", "log", "log"), "log1p": ("log1p", "log1p", "log1p"),
+    "sqrt": ("sqrt", "sqrt", "sqrt"), "abs": ("abs", "abs", "fabs"), "sign": ("sign", "sign", "sign"),
+    "square": ("square", "square", None), "arctan2": ("arctan2", None, "atan2"),
+    "minimum": ("minimum", None, "fmin"), "maximum": ("maximum", None, "fmax"),
+}
+for _name, _names in _LIBRARY.items():
+    for _ns, _lib, _fn in zip((NumpyOps, TorchOps, CasadiOps), (np, torch, ca), _names):
+        if _fn is not None:
+            setattr(_ns, _name, staticmethod(getattr(_lib, _fn)))
 
 #: The three namespaces, by name.
 NAMESPACES: dict[str, type] = {"numpy": NumpyOps, "torch": TorchOps, "casadi": CasadiOps}
