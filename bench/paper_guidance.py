@@ -23,7 +23,6 @@ from pathlib import Path
 
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != os.path.dirname(os.path.abspath(__file__))]
 
-import numpy as np
 import torch
 
 import dynamics

@@ -799,6 +799,12 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
     else:
         for u, st in pending:
             records[u.name] = _run_unit(u, ctx, st, version)
+    if resume:  # a partial rerun keeps the other units already on the page, marked by their code version
+        for u in UNITS:
+            path = out / "units" / f"{u.name}.json"
+            if u.name not in records and path.exists():
+                records[u.name] = json.loads(path.read_text())
+        units = [u for u in UNITS if u.name in records]
     return write_page(out, units, records, preset, seeds, n_tasks, version)
 
 
@@ -827,6 +833,7 @@ def write_page(out: Path, units: list[Unit], records: dict[str, dict[str, Any]],
         by_section[u.section] = by_section.get(u.section, 0.0) + records[u.name]["seconds"]
     seed_arg = ",".join(map(str, seeds))
     sel = "" if len(units) == len(UNITS) else " --sections " + ",".join(u.name for u in units)
+    stale = [u.name for u in units if records[u.name]["code_version"] != version]
     finished = sorted(r["finished"] for r in records.values())
     header = [
         "# Reproduction report", "",
@@ -839,11 +846,13 @@ def write_page(out: Path, units: list[Unit], records: dict[str, dict[str, Any]],
         "toolkit's cards, which fix details the paper leaves open, so absolute numbers need not match.", "",
         *([f"This page holds {len(units)} of the report's {len(UNITS)} units; not on it yet: "
            f"{', '.join(u.name for u in UNITS if u not in units)}.", ""] if len(units) < len(UNITS) else []),
+        *([f"**Stale units**: {', '.join(stale)} ran at an earlier code version (the table's last column) and have not "
+           f"been rerun at {version}; their figures are those of that code, not of the current one.", ""] if stale else []),
         "Each unit's tasks, its diffusion methods' training budget (SEDCConfig fields replacing the preset's; "
-        "'preset' = none), minutes and finishing time:", "",
-        "| unit | tasks | budget | minutes | finished |", "|---|---|---|---|---|",
+        "'preset' = none), minutes, finishing time and code version:", "",
+        "| unit | tasks | budget | minutes | finished | code version |", "|---|---|---|---|---|---|",
         *(f"| {u.name} | {records[u.name]['settings']['n_tasks']} | {_budget_text(records[u.name]['settings'].get('budget'))} | "
-          f"{records[u.name]['seconds'] / 60:.1f} | {records[u.name]['finished']} |" for u in units),
+          f"{records[u.name]['seconds'] / 60:.1f} | {records[u.name]['finished']} | {records[u.name]['code_version']} |" for u in units),
         "",
     ]
     summaries = {records[u.name]["data"]["system"]: records[u.name]["data"]["summary"] for u in units if u.section == "main"}

@@ -24,7 +24,7 @@ peers `sedc.rdm`, `sedc.diffphycon`.
 from __future__ import annotations
 
 from .actuation import ActuationStructure
-from .config import PRESETS, SEDCConfig, _check_fields, field_names, make_config
+from .config import PRESETS, SEDCConfig, field_names, make_config
 from .denoiser import DMDDenoiser, SingleDenoiser, dmd_width
 from .diffphycon import DiffPhyCon, DiffPhyConConfig, prior_weight_schedule
 from .diffusion import Schedule, p_sample_loop

@@ -136,8 +136,8 @@ class SEDCConfig:
     """Fine-tuning steps between validation checks."""
     gsf_patience: int = 3
     """Validation checks without improvement before a GSF round stops."""
-    gsf_learning_rate: float = 3e-4
-    """Adam learning rate of GSF fine-tuning (constant)."""
+    gsf_learning_rate: float = 5e-5
+    """Adam learning rate of GSF fine-tuning (constant): the presets set it to the rate the initial training's schedule ends at, so fine-tuning goes on where training stopped (from a larger rate Adam's first steps undo part of the training, and early stopping then rejects the round)."""
     gsf_new_fraction: float = 0.5
     """Share f of each fine-tuning batch drawn from the self-generated trajectories in GSF round 1 (the rest from the whole pool); round r draws f_r = 1 − (1 − f)^r (`sedc.gsf.generated_share`). 0: batches drawn uniformly from the augmented pool (Algorithm 1)."""
     gsf_validation: str = "latest"
@@ -283,7 +283,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         unet_base=16, diffusion_steps=50, inverse_hidden=256, inverse_layers=3, train_steps=2500,
         inverse_steps=3000, inverse_batch=2048, batch_size=64, learning_rate=2e-3, guidance_scale=1.0,
         guidance_steps=4, guidance_final_steps=128, gsf_rounds=3, gsf_samples=300, gsf_guidance_scale=1.0, gsf_max_steps=400,
-        gsf_eval_every=100, gsf_patience=2,
+        gsf_eval_every=100, gsf_patience=2, gsf_learning_rate=1e-4,
     ),
     "paper": dict(
         **PAPER_SIZES, inverse_hidden=64, inverse_layers=2, train_steps=100_000, inverse_steps=50_000, inverse_batch=8192,

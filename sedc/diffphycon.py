@@ -47,11 +47,9 @@ u channels, open loop. `fit` never calls the simulator.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import time
 from dataclasses import dataclass, fields
-from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np

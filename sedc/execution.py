@@ -50,9 +50,21 @@ def out_of_range(y0n: np.ndarray, yfn: np.ndarray) -> np.ndarray:
 
 
 def energy_cost(controls: Callable[[torch.Tensor], torch.Tensor], system: dynamics.ControlSystem,
-                data_energy: float) -> Callable[[torch.Tensor], torch.Tensor]:
-    """The guidance cost of a plan ``x (B, T+1, D)``: ``J(controls(x)) / J_data``, with J the
-    energy Σ_t dt dx ‖u_t‖² (`dynamics.metrics.energy`) and J_data the training data's mean."""
+                data_energy: float, form: str = "x0-fista") -> Callable[[torch.Tensor], torch.Tensor]:
+    """The guidance cost of a plan ``x (B, T+1, D)``.
+
+    ``form="x0-fista"`` (the toolkit's): ``J(controls(x)) / J_data``, J the energy
+    Σ_t dt dx ‖u_t‖² (`dynamics.metrics.energy`) and J_data the training data's mean, so that
+    one guidance scale means the same on every system. ``form="paper"``: the seed paper's
+    energy as its reported figures show it, Σ_t Σ_i u_t[i]² in physical control units, without
+    the dt and dx quadrature weights and unnormalised, so that its λ ∈ {0.1, 0.01, 0.001} acts
+    on the scale it was chosen for."""
+    if form == "paper":
+        def cost(x: torch.Tensor) -> torch.Tensor:
+            u = controls(x)
+            return (u * u).flatten(1).sum(1)
+
+        return cost
 
     def cost(x: torch.Tensor) -> torch.Tensor:
         return energy(controls(x), system.dt, system.dx) / data_energy

@@ -18,8 +18,9 @@ runs (`SEDCConfig.guidance`).
   back towards the data, and steepest descent on an energy summed along the horizon converges
   slowly in its smooth (low-frequency) directions.
 
-J is the energy of the controls the plan implies, divided by the training data's mean energy
-(dimensionless, so one λ means the same on every system).
+J is the energy of the controls the plan implies (`sedc.execution.energy_cost`): for
+``"x0-fista"`` divided by the training data's mean energy (dimensionless, so one λ means the same
+on every system); for ``"paper"`` the paper's own scale, Σ_t Σ_i u_t[i]² in physical units.
 """
 
 from __future__ import annotations

@@ -461,8 +461,9 @@ class SEDC:
         return lambda x, k: self.denoiser(x, k, cond)
 
     def guidance_cost(self) -> Callable[[torch.Tensor], torch.Tensor]:
-        """J(x) / J_data of a standardized plan (`sedc.execution.energy_cost`)."""
-        return energy_cost(self.controls, self.system, float(self.stats["data_energy"][0]))
+        """The guidance cost of a standardized plan for this model's guidance form
+        (`sedc.execution.energy_cost`: J / J_data, or the paper's Σ u² for ``"paper"``)."""
+        return energy_cost(self.controls, self.system, float(self.stats["data_energy"][0]), self.config.guidance)
 
     def sample(self, y0: np.ndarray, yf: np.ndarray, guidance_scale: float, seed: int,
                batch: int | None = None) -> torch.Tensor:

@@ -68,7 +68,6 @@ only. Tasks that replan at the same step are sampled together (noise from a gene
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -81,7 +80,7 @@ import dynamics
 from dynamics import Plan, Trajectories
 from dynamics.metrics import energy, target_loss
 
-from .config import field_names, to_json_text
+from .config import field_names
 from .diffusion import p_sample_loop
 from .execution import ClosedLoop, check_tasks
 from .model import SEDC

@@ -158,6 +158,17 @@ def test_report_sections_on_smoke(tmp_path) -> None:
     _run(["report", "--preset", "smoke", "--tasks", "3", "--sections", "rank-deficient", "--out", str(out), "--resume"])
     rerun = json.loads((out / "units" / "rank-deficient.json").read_text())
     assert rerun["settings"]["n_tasks"] == 3 and rerun["data"]["summary"]["n_tasks"] == 3
+    # a partial rerun keeps the other units on the page; units of another code version are marked stale
+    assert "linear-check on oscillator" in (out / "README.md").read_text()
+    from comparisons import report as rep
+
+    version = rep.code_version()
+    lc = json.loads((out / "units" / "linear-check.json").read_text())
+    (out / "units" / "linear-check.json").write_text(json.dumps({**lc, "code_version": "000000000000"}))
+    rep.report(out, preset="smoke", n_tasks=3, sections=("rank-deficient",), progress=None, resume=True)
+    page2 = (out / "README.md").read_text()
+    assert "**Stale units**: linear-check ran at an earlier code version" in page2 and f"not been rerun at {version}" in page2
+    assert "| linear-check | 2 | preset |" in page2 and "| 000000000000 |" in page2
     # regenerates from scratch; refuses to clear a folder that holds no earlier report
     _run(["report", "--preset", "smoke", "--tasks", "2", "--sections", "rank-deficient", "--out", str(out)])
     assert not (out / "linear-check").exists() and not (out / "units" / "linear-check.json").exists()
