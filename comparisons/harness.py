@@ -192,6 +192,9 @@ def run_method(
     info = dict(getattr(plan, "info", {}) or {})
     info["simulator_access"] = access
     info["simulated_trajectories"] = int(sims)
+    history = info.get("history")
+    if isinstance(history, dict) and history.get("gsf"):
+        info["gsf"] = history["gsf"]  # per GSF round: energy, target loss, fine-tuning steps, validation losses
     if shared is not None:
         info["shared_training"] = shared
     if u.shape != (B, T, M):
@@ -228,6 +231,8 @@ def summarize(results: list[MethodResult]) -> dict[str, Any]:
     params = [r.info["parameters"]["total"] for r in results if isinstance(r.info.get("parameters"), dict)]
     if params:
         timing["parameters"] = params[0]
+    if results[0].info.get("gsf"):  # the first seed's GSF rounds
+        timing["gsf"] = results[0].info["gsf"]
     if failed:
         return {"target_loss": None, "target_loss_se": None, "energy": None, "energy_se": None, **timing, "status": failed[0].status}
     if len(results) == 1:
@@ -370,7 +375,7 @@ def _json_round(obj: Any) -> Any:
 
 
 #: The entries of a result's ``info`` that run.json keeps (what the summary reads).
-KEPT_INFO = ("shared_training", "simulated_trajectories", "simulator_access", "parameters")
+KEPT_INFO = ("shared_training", "simulated_trajectories", "simulator_access", "parameters", "gsf")
 
 
 class RunStore:

@@ -423,3 +423,34 @@ def test_interrupt_after_the_first_method_leaves_it_on_disk_and_resume_continues
     again = json.loads((out / "results.json").read_text())
     assert list(again["methods"]) == ["pid", "min-energy"]
     assert again["methods"]["pid"] == summary["methods"]["pid"]
+
+
+def test_additions_from_the_published_method_to_sedc(tmp_path) -> None:
+    """``additions``: sedc-paper, then one addition more per row, the last row ``sedc``; rows that
+    only sample differently start from the same initial training; every row's controls are
+    re-simulated and its energy is read against the oracle's J*."""
+    import sedc
+    from comparisons import experiments
+
+    out = tmp_path / "add"
+    _run(["additions", "--system", "rank_deficient", "--preset", "smoke", "--tasks", "2", "--out", str(out),
+          "--budget", "gsf_samples=6", "--budget", "gsf_max_steps=2"])
+    table = json.loads((out / "results.json").read_text())
+    steps = experiments.addition_steps()
+    assert [label for label, _ in steps] == list(table["rows"]) == ["sedc-paper", *(f"+ {a}" for a in sedc.ADDITIONS)]
+    assert table["rows"]["sedc-paper"]["method"] == "sedc-paper" and table["rows"]["+ sizes"]["method"] == "sedc"
+    assert table["oracle"]["status"] == "ok" and table["oracle"]["target_loss"] < 1e-12
+    rows = table["rows"]
+    # + guidance … + gsf only change how plans are sampled: they start from + inverse's initial training
+    for label in ("+ guidance", "+ projection", "+ least-norm", "+ gsf"):
+        assert rows[label]["shared_training"].startswith("sedc-paper+inverse"), label
+    assert "shared_training" not in rows["sedc-paper"] and "shared_training" not in rows["+ inverse"]
+    system = dynamics.make("rank_deficient")
+    y0, yf = system.tasks(2, seed=0)
+    for label, row in rows.items():
+        with np.load(out / "controls" / f"{row['method']}.npz") as f:
+            ev = dynamics.evaluate(system, y0, yf, f["u"])
+            assert row["target_loss"] == pytest.approx(ev["target_loss"].mean(), rel=1e-12), label
+    md = (out / "results.md").read_text()
+    assert "| row | method | target loss | energy | energy / J* |" in md and "J*: the true-model optimum" in md
+    _check_png(out / "additions.png")
