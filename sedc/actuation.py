@@ -11,10 +11,9 @@ need from the training transitions ``(x_t, u_t, x_{t+1})``, states standardized 
   variance is only what a linear fit leaves of the drift. ``r`` is the first index with a
   spectral gap ``λ_{r+1} < GAP λ_r`` and ``λ_{r+1} < FLOOR λ_1`` (`GAP` = 1e-3, `FLOOR` = 1e-4)
   below a resolved eigenvalue, ``λ_r > RESOLVED λ_1`` (1e-10: smaller ones are the rounding of
-  the covariance), capped at M; no such gap means ``r = N`` (fully actuated). On the cards' data (2000
-  trajectories): pendulum 1 of 2 (λ_2/λ_1 = 1e-9), swing39 9 of 18 (λ_10/λ_9 = 2e-4),
-  nonaffine_mimo 1 of 2, the oscillators 1 of 2, rank_deficient 1 of 2; kuramoto 8 of 8 and
-  burgers 128 of 128 (its spectrum falls smoothly, largest consecutive ratio 7.5). The
+  the covariance), capped at M; no such gap means ``r = N`` (fully actuated). On the cards' data:
+  pendulum 1 of 2, swing39 9 of 18, nonaffine_mimo, the oscillators and rank_deficient 1 of 2;
+  kuramoto 8 of 8 and burgers 128 of 128 (its spectrum falls smoothly, without a gap). The
   eigenvectors of the N − r smallest eigenvalues are the transition constraints of
   `sedc.consistency`.
 * **Input map.** Least squares of ``x_{t+1}`` on ``φ = [1, x_t, u_t, u_t ⊗ u_t, x_t ⊗ u_t]``
@@ -22,8 +21,8 @@ need from the training transitions ``(x_t, u_t, x_{t+1})``, states standardized 
   gives a data model of the one-step input Jacobian ``Ĵ(x, u) = ∂x_{t+1}/∂u_t`` (N × M,
   standardized states per physical control unit), evaluated at `PROBES` training transitions.
 * **Conditioning**: ``min σ_min(Ĵ)/σ_max(Ĵ)`` over the probes when r = N ≤ M, else 0: kuramoto
-  0.8, burgers far below 0.1 (its random forcing is smooth, so the data barely excite, and
-  cannot resolve, the strongly damped high wavenumbers).
+  well above 0.1, burgers far below (its random forcing is smooth, so the data barely excite,
+  and cannot resolve, the strongly damped high wavenumbers).
 * **Control null space**: with r < M, the M − r right singular vectors of Ĵ with the smallest
   singular values at the first probe, accepted only if at every probe ``‖Ĵ n‖ ≤ NULL_TOL ‖Ĵ‖``
   for each of them: then no transition of the data model depends on ``Nᵀ u``. rank_deficient:

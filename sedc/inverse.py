@@ -28,8 +28,8 @@ only with ``closed_form=True``), where
 * ``L x`` is a linear map fitted in closed form by ridge least squares on the training
   transitions (`InverseDynamics.fit_linear`) and then frozen. For a linear system this alone
   is the least-squares inverse (and for rank-deficient inputs the conditional-mean split of
-  the data, u1 ≈ u2); on kuramoto it brings the control error from 8e-2 (network alone, same
-  training) to 5e-3 RMS;
+  the data, u1 ≈ u2); it is what makes the model accurate with little data (the README
+  quotes the control errors with and without it);
 * ``h = MLP(x)`` is a ReLU trunk and ``w`` a linear head, initialised at zero, which learn
   the residual of ``L x``;
 * ``g`` is a masked (MADE-style) ReLU layer pair, its output layer initialised at zero, whose
@@ -275,10 +275,8 @@ class FieldInverseDynamics(nn.Module):
     standardized control units. Why not the autoregressive MLP of `InverseDynamics` there: a
     field's control at x_i is fixed by the transition near x_i, and every grid point of every
     transition is a training example for one shared stencil, where the MLP must learn a
-    2N → N map from whole transitions (burgers, preset cpu, 2000 training trajectories,
-    `python bench/sedc.py burgers`: control RMSE 0.036 on held-out true trajectories and
-    their open-loop target loss 2.5e-5, against 0.83 and 1.2e-2 for the MLP with
-    `--set inverse_model="features"`; the controls have RMS 0.76). The autoregressive
+    2N → N map from whole transitions (the README quotes both models' held-out errors with
+    `python bench/sedc.py burgers` and `--set inverse_model="features"`). The autoregressive
     order over grid points adds nothing when, as for burgers, every point has its own
     control; the model is not autoregressive.
 

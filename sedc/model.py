@@ -49,7 +49,7 @@ from .config import GSF_FIELDS, PLANNING_FIELDS, SAMPLING_FIELDS, SEDCConfig, ch
 from .consistency import TransitionConstraints
 from .denoiser import DMDDenoiser, SingleDenoiser, dmd_width
 from .diffusion import Schedule, p_sample_loop
-from .execution import ClosedLoop, check_tasks, energy_cost, out_of_range, to_numpy
+from .execution import ClosedLoop, check_tasks, energy_cost, out_of_range
 from .gsf import run_gsf
 from .inverse import (FieldInverseDynamics, InverseDynamics, feature_dim, field_features, pair_features,
                       resolve_inverse_model, transition_features)
@@ -58,8 +58,6 @@ from .training import fit_inverse_linear, optimise, train_inverse, validation_lo
 #: Least ``σ_min / σ_max`` of the data's input map for final guidance steps on a fully actuated
 #: system without constraint projection (see `SEDC.final_guidance_steps`).
 FINAL_STEPS_MIN_CONDITIONING = 0.1
-
-_to_numpy = to_numpy  # the name the peers' modules import
 
 
 class SEDC:

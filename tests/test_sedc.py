@@ -431,7 +431,9 @@ def test_sedc_imports_only_dynamics() -> None:
 
 # ---------------------------------------------------------------------- every method
 @pytest.mark.parametrize("name", sedc.names())
-def test_every_method_constructs_and_runs_on_smoke(name: str) -> None:
+def test_every_method_constructs_and_runs_on_smoke(name: str, tmp_path) -> None:
+    """Every method by name trains and plans, counts its GSF rollouts, and survives a save/load
+    round trip with identical plans (by the class that wrote it)."""
     system = dynamics.make("oscillator")
     m = sedc.from_name(name, system, preset="smoke", seed=0, gsf_samples=8)
     base = name[:-3] if name.endswith("-cl") else name
@@ -445,6 +447,10 @@ def test_every_method_constructs_and_runs_on_smoke(name: str) -> None:
     assert np.isfinite(dynamics.evaluate(system, y0, yf, plan.u)["target_loss"]).all()
     assert len(m.history["gsf"]) == m.config.gsf_rounds
     assert plan.info["simulated_trajectories"] == sum(r["generated"] for r in m.history["gsf"])
+    m.save(tmp_path / "m")
+    again = type(m).load(tmp_path / "m").plan(y0, yf)
+    np.testing.assert_array_equal(again.u, plan.u)
+    assert again.info["simulated_trajectories"] == plan.info["simulated_trajectories"]
 
 
 @pytest.mark.parametrize("name", ["kuramoto", "pendulum", "burgers"])
@@ -733,3 +739,17 @@ def test_start_from_round0_reproduces_training_from_scratch(lin, data, tasks) ->
     np.testing.assert_array_equal(alone.plan(*tasks).u, shared.plan(*tasks).u)
     with pytest.raises(ValueError, match="initial_training_key"):
         sedc.SEDC(lin, preset="smoke", seed=3).fit(data, start_from=donor)
+
+
+def test_guidance_cost_on_each_form_s_scale(model, lin, tasks) -> None:
+    """The toolkit's guidance cost is J / J_data (dimensionless); the paper's is its own energy
+    scale, Σ_t Σ_i u_t[i]² in physical units without the dt, dx weights."""
+    y0, yf = tasks
+    x = model.sample(y0, yf, 0.0, seed=3)
+    u = model.controls(x)
+    J_data = float(model.stats["data_energy"][0])
+    torch.testing.assert_close(model.guidance_cost()(x), dynamics.energy(u, lin.dt, lin.dx) / J_data)
+    paper = sedc.SEDC(lin, preset="smoke", guidance="paper")
+    paper.adopt(sedc.SEDC(lin, preset="smoke", guidance="paper").fit(lin.dataset(8, seed=0)))
+    xp = paper.sample(y0, yf, 0.0, seed=3)
+    torch.testing.assert_close(paper.guidance_cost()(xp), (paper.controls(xp) ** 2).sum(dim=(1, 2)))
