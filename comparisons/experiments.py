@@ -7,10 +7,15 @@ compare outputs go to ``out/<row>/``.
 Training-set sizes: ``fraction`` is relative to the *full* size of the preset,
 `full_size(system, preset)`: the paper's size (``system.default_train_size``, or 20 000 for a
 card without one) with preset ``paper``, 5 000 with ``cpu`` and 100 with ``smoke``.
+
+Where the work runs: every experiment takes ``jobs`` and ``threads`` (a local pool) or an
+``executor`` (`comparisons.executors`, e.g. Ray) and hands them to `run_grid` (the rows),
+`harness.compare` (``additions``: its methods) or its own variants (``linear_check``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import sys
@@ -23,7 +28,8 @@ import numpy as np
 import dynamics
 
 from . import methods as registry
-from .harness import check_out, compare, fmt, worker_pool, write_json, write_text
+from .executors import Executor, Task, chosen
+from .harness import CompareRun, check_out, compare, fmt, run_compares, write_json, write_text
 from .plots import bar_plot, line_plot, save_figure
 
 PAPER_SIZE = 20_000
@@ -78,14 +84,18 @@ def run_grid(
     threads: int = 1,
     budget: dict[str, Any] | None = None,
     resume: bool = False,
+    executor: Executor | None = None,
 ) -> dict[str, Any]:
-    """Run every row's comparison and write the grid's results.json and results.md; ``jobs``
-    worker processes of ``threads`` torch threads each run a row's methods (`harness.compare`);
+    """Run every row's comparison and write the grid's results.json and results.md;
     ``budget``: `sedc.SEDCConfig` fields replacing the preset's in the diffusion methods.
 
-    Each row is a `harness.compare` run in ``out/<row>/``, on disk method by method.
-    ``resume=True`` resumes every row (`harness.RunStore`). A fresh run removes the row folders
-    that an earlier grid in ``out`` listed and this one does not have (and nothing else)."""
+    Each row is a `harness.compare` run in ``out/<row>/``, on disk method by method. In this
+    process (``jobs = 1``, no ``executor``) the rows run one after another; with ``jobs``
+    worker processes of ``threads`` torch threads, or on ``executor``, every row's (seed,
+    method group) tasks go out at once (`harness.run_compares`), with the numbers of one
+    process. ``resume=True`` resumes every row (`harness.RunStore`). A fresh run removes the
+    row folders that an earlier grid in ``out`` listed and this one does not have (and
+    nothing else)."""
     if isinstance(n_tasks, bool) or not isinstance(n_tasks, (int, np.integer)) or n_tasks < 1:
         raise ValueError(f"n_tasks must be a positive int; got {n_tasks!r}")
     out = check_out(out)
@@ -93,11 +103,24 @@ def run_grid(
         _remove_stale_rows(out, {row.label for row in rows})
     table: dict[str, Any] = {"experiment": name, "command": command, "preset": preset, "seeds": seeds, "n_tasks": n_tasks,
                              **({"budget": dict(budget)} if budget else {}), "rows": {}}
-    for row in rows:
-        y0, yf = row.tasks if row.tasks is not None else row.system.tasks(n_tasks, seed=task_seed)
-        comp = compare(row.system, row.methods, row.train_size, y0, yf, seeds=seeds, preset=preset,
-                       out=out / row.label, progress=progress, data_transform=row.data_transform, plots=False,
-                       jobs=jobs, threads=threads, budget=budget, resume=resume)
+    tasks = [row.tasks if row.tasks is not None else row.system.tasks(n_tasks, seed=task_seed) for row in rows]
+    with chosen(executor, jobs, threads) as ex:
+        if ex.inline:
+            comps = [compare(row.system, row.methods, row.train_size, y0, yf, seeds=seeds, preset=preset, out=out / row.label,
+                             progress=progress, data_transform=row.data_transform, plots=False, budget=budget, resume=resume,
+                             executor=ex) for row, (y0, yf) in zip(rows, tasks)]
+        else:
+            runs = [CompareRun(row.system, row.methods, row.train_size, y0, yf, seeds, preset, out / row.label, progress,
+                               row.data_transform, False, budget, resume, ex, label=f"{name} {row.label}")
+                    for row, (y0, yf) in zip(rows, tasks)]
+            try:
+                run_compares(runs, ex, progress)
+            except KeyboardInterrupt:
+                for run in runs:
+                    run.interrupted()
+                raise
+            comps = [run.finish() for run in runs]
+    for row, comp in zip(rows, comps):
         table["rows"][row.label] = {"system": row.system.name, "params": row.system.params, "train_size": row.train_size, **row.extra, "methods": comp.summary["methods"]}
     write_json(out / "results.json", table)
     write_text(out / "results.md", grid_markdown(table))
@@ -157,11 +180,12 @@ def _metric(table: dict[str, Any], label: str, method: str, key: str = "target_l
 def sweep(system: dynamics.ControlSystem, methods: list[str], out: Path, command: str, preset: str = "cpu",
           seeds: list[int] = [0], n_tasks: int | None = None, fractions: tuple[float, ...] = (0.01, 0.05, 0.1, 0.2, 1.0),
           progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
-          budget: dict[str, Any] | None = None, resume: bool = False) -> dict[str, Any]:
+          budget: dict[str, Any] | None = None, resume: bool = False,
+          executor: Executor | None = None) -> dict[str, Any]:
     """Sample efficiency: every method at each fraction of the full training size."""
     full = full_size(system, preset)
     rows = [Row(f"{100 * f:g}%", system, methods, max(2, int(round(f * full))), extra={"fraction": f}) for f in fractions]
-    table = run_grid("sweep", rows, out, command, preset, seeds, _tasks(n_tasks, preset), seeds[0], progress, jobs, threads, budget, resume)
+    table = run_grid("sweep", rows, out, command, preset, seeds, _tasks(n_tasks, preset), seeds[0], progress, jobs, threads, budget, resume, executor)
     sizes = [r.train_size for r in rows]
     series = {m: [_metric(table, r.label, m) or np.nan for r in rows] for m in methods}
     line_plot(out / "sweep.png", sizes, series, f"{system.name}: sample efficiency", "training trajectories", "mean target loss [state units²]", logx=True)
@@ -170,12 +194,13 @@ def sweep(system: dynamics.ControlSystem, methods: list[str], out: Path, command
 
 def ablate(system: dynamics.ControlSystem, out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0],
            n_tasks: int | None = None, progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
-           budget: dict[str, Any] | None = None, resume: bool = False) -> dict[str, Any]:
+           budget: dict[str, Any] | None = None, resume: bool = False,
+          executor: Executor | None = None) -> dict[str, Any]:
     """Full SEDC against w/o DSD, w/o DMD, w/o GSF at 10 % and 100 % of the full size."""
     methods = ["sedc", "sedc-no-dsd", "sedc-no-dmd", "sedc-no-gsf"]
     full = full_size(system, preset)
     rows = [Row(f"{100 * f:g}%", system, methods, max(2, int(round(f * full))), extra={"fraction": f}) for f in (0.1, 1.0)]
-    table = run_grid("ablate", rows, out, command, preset, seeds, _tasks(n_tasks, preset), seeds[0], progress, jobs, threads, budget, resume)
+    table = run_grid("ablate", rows, out, command, preset, seeds, _tasks(n_tasks, preset), seeds[0], progress, jobs, threads, budget, resume, executor)
     bar_plot(out / "ablate.png", [r.label for r in rows], {m: [_metric(table, r.label, m) for r in rows] for m in methods},
              f"{system.name}: ablation", "mean target loss [state units²]")
     return table
@@ -184,14 +209,15 @@ def ablate(system: dynamics.ControlSystem, out: Path, command: str, preset: str 
 def dmd_gamma(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
               gammas: tuple[float, ...] = (1.0, 2.0, 4.0), train_size: int | None = None,
               progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
-              budget: dict[str, Any] | None = None, resume: bool = False) -> dict[str, Any]:
+              budget: dict[str, Any] | None = None, resume: bool = False,
+          executor: Executor | None = None) -> dict[str, Any]:
     """Kuramoto coupling γ ∈ {1, 2, 4}: DMD with O1 + O2 (`sedc`) against O1 only (`sedc-linear`)."""
     methods = ["sedc", "sedc-linear"]
     rows = []
     for g in gammas:
         system = dynamics.make("kuramoto", gamma=g)
         rows.append(Row(f"gamma={g:g}", system, methods, train_size or default_train_size(system, preset), extra={"gamma": g}))
-    table = run_grid("dmd-gamma", rows, out, command, preset, seeds, _tasks(n_tasks, preset), seeds[0], progress, jobs, threads, budget, resume)
+    table = run_grid("dmd-gamma", rows, out, command, preset, seeds, _tasks(n_tasks, preset), seeds[0], progress, jobs, threads, budget, resume, executor)
     line_plot(out / "dmd_gamma.png", list(gammas), {m: [_metric(table, r.label, m) or np.nan for r in rows] for m in methods},
               "kuramoto: DMD modes against coupling γ", "coupling γ [1/s]", "mean target loss [rad²]")
     return table
@@ -199,14 +225,15 @@ def dmd_gamma(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [
 
 def dmd_order(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
               train_size: int | None = None, progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
-              budget: dict[str, Any] | None = None, resume: bool = False) -> dict[str, Any]:
+              budget: dict[str, Any] | None = None, resume: bool = False,
+          executor: Executor | None = None) -> dict[str, Any]:
     """Oscillators of order 1, 2, 3: single U-Net (`sedc-no-dmd`), DMD (`sedc`), O1 only (`sedc-linear`)."""
     methods = ["sedc-no-dmd", "sedc", "sedc-linear"]
     rows = []
     for label, name in (("linear", "oscillator"), ("quadratic", "oscillator_quadratic"), ("cubic", "oscillator_cubic")):
         system = dynamics.make(name)
         rows.append(Row(label, system, methods, train_size or default_train_size(system, preset)))
-    table = run_grid("dmd-order", rows, out, command, preset, seeds, _tasks(n_tasks, preset), seeds[0], progress, jobs, threads, budget, resume)
+    table = run_grid("dmd-order", rows, out, command, preset, seeds, _tasks(n_tasks, preset), seeds[0], progress, jobs, threads, budget, resume, executor)
     bar_plot(out / "dmd_order.png", [r.label for r in rows], {m: [_metric(table, r.label, m) for r in rows] for m in methods},
              "oscillators: DMD against nonlinearity order", "mean target loss [state units²]")
     return table
@@ -215,7 +242,8 @@ def dmd_order(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [
 def noise(system: dynamics.ControlSystem, out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0],
           n_tasks: int | None = None, sigmas: tuple[float, ...] = (0.0, 1e-3, 1e-2, 1e-1), methods: list[str] | None = None,
           train_size: int | None = None, progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
-          budget: dict[str, Any] | None = None, resume: bool = False) -> dict[str, Any]:
+          budget: dict[str, Any] | None = None, resume: bool = False,
+          executor: Executor | None = None) -> dict[str, Any]:
     """Observation noise on the training states: ``y_obs = y + σ ε``, ε ~ N(0, I), drawn per
     seed; the controls are kept. Scores re-simulate in the noiseless system as always."""
     methods = methods or ["sedc"]
@@ -227,7 +255,7 @@ def noise(system: dynamics.ControlSystem, out: Path, command: str, preset: str =
             rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7,)))
             return dynamics.Trajectories(data.y + _s * rng.standard_normal(data.y.shape), data.u)
         rows.append(Row(f"sigma={s:g}", system, methods, train_size or default_train_size(system, preset), data_transform=transform, extra={"sigma": s}))
-    table = run_grid("noise", rows, out, command, preset, seeds, _tasks(n_tasks, preset), seeds[0], progress, jobs, threads, budget, resume)
+    table = run_grid("noise", rows, out, command, preset, seeds, _tasks(n_tasks, preset), seeds[0], progress, jobs, threads, budget, resume, executor)
     xs = [max(s, 1e-4) for s in sigmas]
     line_plot(out / "noise.png", xs, {m: [_metric(table, r.label, m) or np.nan for r in rows] for m in methods},
               f"{system.name}: observation noise on training states (σ = 0 drawn at 1e-4)", "noise σ [state units]",
@@ -238,12 +266,13 @@ def noise(system: dynamics.ControlSystem, out: Path, command: str, preset: str =
 def swing(out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
           methods: list[str] | None = None, train_size: int | None = None,
           progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
-          budget: dict[str, Any] | None = None, resume: bool = False) -> dict[str, Any]:
+          budget: dict[str, Any] | None = None, resume: bool = False,
+          executor: Executor | None = None) -> dict[str, Any]:
     """New England 39-bus recovery after a fault: SEDC against DecisionDiffuser and the others."""
     system = dynamics.make("swing39")
     methods = methods or ["sedc", "decision-diffuser", "pid", "oracle"]
     row = Row("swing39", system, methods, train_size or default_train_size(system, preset))
-    table = run_grid("swing", [row], out, command, preset, seeds, _tasks(n_tasks, preset), seeds[0], progress, jobs, threads, budget, resume)
+    table = run_grid("swing", [row], out, command, preset, seeds, _tasks(n_tasks, preset), seeds[0], progress, jobs, threads, budget, resume, executor)
     # frequency deviations of task 0 over time, per method
     from .plots import plt
 
@@ -299,7 +328,7 @@ def _linear_variant(system: dynamics.LinearSystem, variant: str, data: dynamics.
 def linear_check(system: dynamics.LinearSystem, out: Path, command: str, preset: str = "cpu", seed: int = 0,
                  n_tasks: int | None = None, train_size: int | None = None, variants: tuple[str, ...] = ("sedc", "sedc-linear"),
                  progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
-                 budget: dict[str, Any] | None = None) -> dict[str, Any]:
+                 budget: dict[str, Any] | None = None, executor: Executor | None = None) -> dict[str, Any]:
     """SEDC's controls and DMD's linear mode O1 against the analytic minimum-energy control.
 
     On a `LinearSystem` the exact optimum ``u*`` (`classical.MinimumEnergy`, ZOH-exact) and its
@@ -315,8 +344,9 @@ def linear_check(system: dynamics.LinearSystem, out: Path, command: str, preset:
       optimisation through the inverse model, whatever the model learned.
 
     Variants: ``sedc`` (O1 + O2) and ``sedc-linear`` (O1 only), both with GSF; with
-    ``jobs > 1`` they train side by side in worker processes of ``threads`` torch threads
-    (the same numbers as one process). Progress lines go to standard error.
+    ``jobs > 1`` they train side by side in worker processes of ``threads`` torch threads, or
+    as tasks on ``executor`` (the same numbers as one process; a variant that fails raises
+    RuntimeError once the others have finished). Progress lines go to standard error.
     """
     import classical
 
@@ -336,11 +366,17 @@ def linear_check(system: dynamics.LinearSystem, out: Path, command: str, preset:
                              "min_energy": {"energy": float(j_star.mean())}, **({"budget": dict(budget)} if budget else {}),
                              "variants": {}}
     args = [(system, v, data, y0, yf, star, j_star, preset, seed, progress is not None, budget) for v in variants]
-    if jobs == 1:
-        rounds = [_linear_variant(*a) for a in args]
-    else:
-        with worker_pool(min(jobs, len(args)), threads) as pool:
-            rounds = list(pool.map(_linear_variant, *zip(*args)))
+    with chosen(executor, jobs, threads) as ex:
+        if ex.inline:
+            rounds = [_linear_variant(*a) for a in args]
+        else:
+            tasks = [Task(v, _linear_variant, a, f"linear-check {system.name} {v}") for v, a in zip(variants, args)]
+            with contextlib.closing(ex.run(tasks, progress)) as outcomes:
+                got = {o.key: o for o in outcomes}
+            failed = [f"{v}: {got[v].error}" for v in variants if not got[v].ok]
+            if failed:
+                raise RuntimeError(f"linear-check on {system.name}: variant {'; '.join(failed)}")
+            rounds = [got[v].value for v in variants]
     for variant, r in zip(variants, rounds):
         table["variants"][variant] = {"rounds": r}
     write_json(out / "results.json", table)
@@ -396,7 +432,8 @@ def addition_steps() -> list[tuple[str, str]]:
 def additions(system: dynamics.ControlSystem, out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0],
               n_tasks: int | None = None, train_size: int | None = None, oracle: bool = True,
               progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
-              budget: dict[str, Any] | None = None, resume: bool = False) -> dict[str, Any]:
+              budget: dict[str, Any] | None = None, resume: bool = False,
+          executor: Executor | None = None) -> dict[str, Any]:
     """What each of the toolkit's additions buys: ``sedc-paper`` (SEDC as published), then one
     addition more per row (`addition_steps`) up to ``sedc``, all on the same data and tasks,
     open loop (the paper's protocol); with ``oracle`` the true-model optimum's energy J* on the
@@ -411,7 +448,7 @@ def additions(system: dynamics.ControlSystem, out: Path, command: str, preset: s
     y0, yf = system.tasks(n_tasks, seed=seeds[0])
     size = train_size or default_train_size(system, preset)
     comp = compare(system, methods, size, y0, yf, seeds=seeds, preset=preset, out=out, progress=progress, plots=False,
-                   jobs=jobs, threads=threads, budget=budget, resume=resume)
+                   jobs=jobs, threads=threads, budget=budget, resume=resume, executor=executor)
     ms = comp.summary["methods"]
     table: dict[str, Any] = {"experiment": "additions", "command": command, "system": system.name, "params": system.params,
                              "preset": preset, "seeds": seeds, "n_tasks": n_tasks, "train_size": size,

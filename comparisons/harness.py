@@ -12,25 +12,25 @@ re-simulation diverges, is recorded with a ``status`` sentence and no numbers; t
 methods still run.
 
 ``compare(..., jobs=N)`` trains and plans the methods in N worker processes (spawned, each with
-``threads`` torch threads). The unit of work is a group of methods that share one training
-(``sedc`` with ``sedc-cl``), so sharing still holds; every method gets exactly the data, tasks
-and seed it would get in one process, and its controls are the same (same seeds, one torch
-thread each). Methods added at run time with `methods.register` are not known to a fresh
-process and run in the calling process after the workers.
+``threads`` torch threads), ``compare(..., executor=RayExecutor(...))`` on a Ray cluster
+(`comparisons.executors`). The unit of work is a task per (seed, group of methods that share
+one training: ``sedc`` with ``sedc-cl`` and ``sedc-no-gsf``), so sharing still holds; every
+method gets exactly the data, tasks and seed it would get in one process, and its controls are
+the same (same seeds, one torch thread each). Methods added at run time with
+`methods.register` travel to the workers when their factory pickles by reference, else they run
+in the calling process after the tasks (`run_compares`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
-import multiprocessing
 import os
 import sys
 import tempfile
 import time
-import traceback
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -42,6 +42,7 @@ from dynamics.data import atomic_write
 from dynamics.metrics import evaluate
 
 from . import methods as registry
+from .executors import Executor, Task, chosen, describe_exception, picklable, worker_pool  # noqa: F401 (worker_pool: re-export)
 
 
 @dataclass
@@ -74,9 +75,7 @@ def _se(x: np.ndarray) -> float:
 
 
 def _failure(exc: BaseException) -> str:
-    where = traceback.extract_tb(exc.__traceback__)[-1] if exc.__traceback__ else None
-    at = f" (at {Path(where.filename).name}:{where.lineno})" if where else ""
-    return f"failed: {type(exc).__name__}: {exc}{at}"
+    return f"failed: {describe_exception(exc)}"
 
 
 class SimulatorAccess:
@@ -369,6 +368,10 @@ def _json_round(obj: Any) -> Any:
     return json.loads(json.dumps(obj, default=_jsonable))
 
 
+#: The start of the status of a method whose task did not finish (its worker died on every
+#: try, or the task could not start there): not the method's own result, so ``--resume`` runs
+#: it again (`RunStore.result`).
+TASK_LOST = "failed: task did not finish: "
 #: The entries of a result's ``info`` that run.json keeps (what the summary reads).
 KEPT_INFO = ("shared_training", "simulated_trajectories", "simulator_access", "parameters")
 
@@ -392,7 +395,8 @@ class RunStore:
     finished earlier but are not requested now stay in the tables after the requested ones;
     an earlier method neither finished nor requested is dropped. Other settings raise
     ValueError naming the first that differs. Without an earlier run, resuming starts a fresh
-    one.
+    one. A method's failure is a result and is kept, except a task that did not finish
+    (status `TASK_LOST`: its worker died), which runs again.
     """
 
     def __init__(self, out: str | os.PathLike, settings: dict[str, Any], names: list[str], resume: bool) -> None:
@@ -452,7 +456,7 @@ class RunStore:
         """The recorded result of ``name`` for ``seed`` (with ``u`` and ``y`` from its controls
         file for the first seed), or None when it is missing."""
         rec = self.records.get(str(seed), {}).get(name)
-        if rec is None:
+        if rec is None or rec["status"].startswith(TASK_LOST):
             return None
         arr = lambda key: None if rec.get(key) is None else np.asarray(rec[key], dtype=np.float64)  # noqa: E731
         r = MethodResult(name, rec["status"], arr("target_loss"), arr("energy"), None, None, rec["train_seconds"],
@@ -495,6 +499,124 @@ def _summary(system: dynamics.ControlSystem, seeds: list[int], y0: np.ndarray, t
     }
 
 
+class CompareRun:
+    """The bookkeeping of one `compare` run, apart from where its methods run: the validated
+    settings, its `RunStore` (``out``), the results as they arrive (in any order of seeds and
+    methods) and the tables and figures they make. `compare` drives one run; `run_compares`
+    drives several on one executor (the rows of an experiment grid). The arguments are
+    `compare`'s; ``executor`` (when given) says how the budget is checked in this process
+    (`Executor.local_budget`), and ``label`` names the run in progress lines."""
+
+    def __init__(self, system: dynamics.ControlSystem, method_names: Iterable[str] | str, train_size: int, y0: np.ndarray,
+                 yf: np.ndarray, seeds: Iterable[int] = (0,), preset: str = "cpu", out: str | os.PathLike | None = None,
+                 progress: Callable[[str], None] | None = print,
+                 data_transform: Callable[[dynamics.Trajectories, int], dynamics.Trajectories] | None = None,
+                 plots: bool = True, budget: dict[str, Any] | None = None, resume: bool = False,
+                 executor: Executor | None = None, label: str | None = None) -> None:
+        if not isinstance(system, dynamics.ControlSystem):
+            raise ValueError(f"compare needs a dynamics.ControlSystem; got {type(system).__name__}")
+        if preset not in PRESETS:
+            raise ValueError(f"unknown preset {preset!r}; expected one of {', '.join(PRESETS)}")
+        if isinstance(train_size, bool) or not isinstance(train_size, (int, np.integer)) or train_size < 1:
+            raise ValueError(f"train_size must be a positive int; got {train_size!r}")
+        y0, yf = _numpy_tasks(system, y0, yf)
+        seeds = _check_seeds(seeds)
+        names = registry.resolve(method_names, system)
+        here = executor.local_budget(budget) if executor is not None else budget
+        self.here = registry.check_budget(here, preset)  # the budget as models are built in this process
+        self.budget = self.here if here is budget else dict(budget)  # what the tasks get
+        for name in names:  # a settings error (ValueError) stops the run before anything trains
+            try:
+                registry.build(name, system, preset, seeds[0], self.here)
+            except ValueError as exc:
+                raise ValueError(f"method {name}: {exc}") from None
+            except Exception:  # noqa: BLE001 - any other failure is the method's own, recorded when it runs
+                pass
+        settings = {"system": system.name, "params": system.params, "seeds": seeds, "train_size": int(train_size),
+                    "preset": preset, "budget": self.budget, "n_tasks": int(y0.shape[0]),
+                    "tasks_sha256": hashlib.sha256(np.ascontiguousarray(np.stack([y0, yf])).tobytes()).hexdigest()}
+        self.store = RunStore(out, settings, names, resume) if out is not None else None
+        self.names = self.store.names if self.store is not None else names
+        self.system, self.y0, self.yf, self.seeds, self.train_size = system, y0, yf, seeds, int(train_size)
+        self.preset, self.progress, self.data_transform, self.plots = preset, progress, data_transform, plots
+        self.label = label or system.name
+        self._results: dict[str, dict[int, MethodResult]] = {n: {} for n in self.names}
+
+    def results(self) -> dict[str, list[MethodResult]]:
+        """The methods finished for every seed: name -> results in the order of the seeds."""
+        return {n: [rs[s] for s in self.seeds] for n, rs in self._results.items() if len(rs) == len(self.seeds)}
+
+    def todo(self, k: int) -> list[str]:
+        """The methods still to run for the ``k``-th seed; those an earlier run finished
+        (``resume``) are taken from its folder."""
+        seed, todo = self.seeds[k], []
+        for name in self.names:
+            kept = self.store.result(seed, name, k == 0) if self.store is not None else None
+            if kept is None:
+                todo.append(name)
+            else:
+                self._results[name][seed] = kept
+                if self.progress:
+                    self.progress(f"[{self.system.name} seed {seed}] {name}: kept from the earlier run in {self.store.out} "
+                                  f"(resume), {kept.status}")
+        return todo
+
+    def data(self, seed: int) -> dynamics.Trajectories:
+        """The training data of ``seed`` (``system.dataset``, then ``data_transform``)."""
+        data = self.system.dataset(self.train_size, seed=seed)
+        return self.data_transform(data, seed) if self.data_transform is not None else data
+
+    def finished(self, seed: int, r: MethodResult) -> None:
+        """Record ``r`` for ``seed``: progress line, then on disk at once (`RunStore.add`, the
+        tables, and the figures after a long method)."""
+        self._results[r.name][seed] = r
+        if self.progress:
+            tl = f"target loss {r.target_loss.mean():.3g}, energy {r.energy.mean():.3g}, " if r.ok else ""
+            self.progress(f"[{self.system.name} seed {seed}] {r.name}: {tl}train {r.train_seconds:.1f}s, plan {r.plan_seconds:.2f}s, {r.status}")
+        if self.store is not None:
+            self.store.add(seed, r, seed == self.seeds[0], self.y0, self.yf)
+            self._write(figures=r.train_seconds + r.plan_seconds >= PLOT_AFTER_SECONDS, done=self.results())
+
+    def run_here(self, seed: int, data: dynamics.Trajectories, names: list[str]) -> None:
+        """Run ``names`` for ``seed`` in this process, one after another, sharing trainings."""
+        trained: dict[str, tuple[Any, float, str, int]] = {}  # trainings that later methods share
+        for name in names:
+            if self.progress:
+                self.progress(f"[{self.system.name} seed {seed}] {name} ...")
+            self.finished(seed, run_method(name, self.system, data, self.y0, self.yf, preset=self.preset, seed=seed,
+                                           trained=trained, budget=self.budget))
+
+    def run_inline(self) -> None:
+        """Every method still to run, in this process, seed after seed."""
+        for k, seed in enumerate(self.seeds):
+            todo = self.todo(k)
+            if todo:
+                self.run_here(seed, self.data(seed), todo)
+
+    def interrupted(self) -> None:
+        """Tables and figures of what finished (after Ctrl-C)."""
+        if self.store is not None:
+            self._write(figures=True, done=self.results())
+
+    def _write(self, figures: bool, done: dict[str, list[MethodResult]]) -> Comparison:
+        summary = _summary(self.system, self.seeds, self.y0, self.train_size, self.preset, self.budget, done)
+        comp = Comparison(self.system, self.y0, self.yf, done, summary)
+        write_tables(comp, self.store.out)
+        if figures and self.plots and any(rs[0].y is not None for rs in done.values()):
+            from .plots import plot_comparison
+
+            plot_comparison(comp, self.store.out)
+        return comp
+
+    def finish(self) -> Comparison:
+        """The `Comparison`; with ``out``, its final tables and figures."""
+        if self.store is not None:
+            return self._write(figures=True, done=self.results())
+        done = self.results()
+        return Comparison(self.system, self.y0, self.yf, done,
+                          _summary(self.system, self.seeds, self.y0, self.train_size, self.preset, self.budget, done))
+
+
 def compare(
     system: dynamics.ControlSystem,
     method_names: Iterable[str] | str,
@@ -511,6 +633,7 @@ def compare(
     threads: int = 1,
     budget: dict[str, Any] | None = None,
     resume: bool = False,
+    executor: Executor | None = None,
 ) -> Comparison:
     """Train every method on ``system.dataset(train_size, seed)`` and score it on the tasks.
 
@@ -520,10 +643,13 @@ def compare(
     methods' own seeds change. Methods that differ only in how they plan (``sedc`` and
     ``sedc-cl``) are trained once per seed and share the weights (see `run_method`).
     ``data_transform(data, seed)`` may alter the training data (observation noise, say)
-    before every method sees it. ``jobs > 1`` runs the methods in that many worker processes
-    with ``threads`` torch threads each (see the module docstring); the results are those of
-    ``jobs = 1``. ``budget``: `sedc.SEDCConfig` fields replacing the preset's in every diffusion
-    method (`methods.build`); it is recorded in the summary.
+    before every method sees it. ``budget``: `sedc.SEDCConfig` fields replacing the preset's in
+    every diffusion method (`methods.build`); it is recorded in the summary.
+
+    Where the methods run: ``executor`` (`comparisons.executors`; e.g. a `RayExecutor`), or a
+    `LocalExecutor` of ``jobs`` worker processes with ``threads`` torch threads each (``jobs =
+    1``: this process). Off this process the work is one task per (seed, group of methods
+    sharing a training), see `run_compares`; the results are those of ``jobs = 1``.
 
     Everything is checked before any training: the tasks, the method names, the budget
     (`methods.check_budget`), every method's construction, and ``out`` (`check_out`).
@@ -534,96 +660,58 @@ def compare(
     finished methods before it propagates. ``resume=True`` continues an earlier run of the same
     settings in ``out``, running only the (seed, method) results it lacks.
     """
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
-        raise ValueError(f"jobs must be a positive int; got {jobs!r}")
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ValueError(f"threads must be a positive int; got {threads!r}")
-    if not isinstance(system, dynamics.ControlSystem):
-        raise ValueError(f"compare needs a dynamics.ControlSystem; got {type(system).__name__}")
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; expected one of {', '.join(PRESETS)}")
-    if isinstance(train_size, bool) or not isinstance(train_size, (int, np.integer)) or train_size < 1:
-        raise ValueError(f"train_size must be a positive int; got {train_size!r}")
-    y0, yf = _numpy_tasks(system, y0, yf)
-    seeds = _check_seeds(seeds)
-    names = registry.resolve(method_names, system)
-    budget = registry.check_budget(budget, preset)
-    for name in names:  # a settings error (ValueError) stops the run before anything trains
+    with chosen(executor, jobs, threads) as ex:
+        run = CompareRun(system, method_names, train_size, y0, yf, seeds, preset, out, progress, data_transform, plots,
+                         budget, resume, ex)
         try:
-            registry.build(name, system, preset, seeds[0], budget)
-        except ValueError as exc:
-            raise ValueError(f"method {name}: {exc}") from None
-        except Exception:  # noqa: BLE001 - any other failure is the method's own, recorded when it runs
-            pass
-    settings = {"system": system.name, "params": system.params, "seeds": seeds, "train_size": int(train_size),
-                "preset": preset, "budget": budget, "n_tasks": int(y0.shape[0]),
-                "tasks_sha256": hashlib.sha256(np.ascontiguousarray(np.stack([y0, yf])).tobytes()).hexdigest()}
-    store = RunStore(out, settings, names, resume) if out is not None else None
-    if store is not None:
-        names = store.names
-    results: dict[str, list[MethodResult]] = {n: [] for n in names}
+            if ex.inline:
+                run.run_inline()
+            else:
+                run_compares([run], ex, progress)
+        except KeyboardInterrupt:
+            run.interrupted()
+            raise
+    return run.finish()
 
-    def complete() -> dict[str, list[MethodResult]]:
-        return {n: rs for n, rs in results.items() if len(rs) == len(seeds)}
 
-    def write_partial(figures: bool) -> None:
-        done = complete()
-        summary = _summary(system, seeds, y0, train_size, preset, budget, done)
-        write_tables(Comparison(system, y0, yf, done, summary), store.out)
-        if figures and plots and any(rs[0].y is not None for rs in done.values()):
-            from .plots import plot_comparison
+def run_compares(runs: list[CompareRun], executor: Executor, progress: Callable[[str], None] | None = None) -> None:
+    """Run what every run of ``runs`` still lacks on ``executor``, all at once: one `Task` per
+    (run, seed, group of methods that share a training, `_groups`), the diffusion groups (the
+    longest trainings) first; each run records its results as they arrive (`CompareRun.finished`).
 
-            plot_comparison(Comparison(system, y0, yf, done, summary), store.out)
-
-    try:
-        for k, seed in enumerate(seeds):
-            tag = f"[{system.name} seed {seed}]"
-            todo = []
-            for name in names:
-                kept = store.result(seed, name, k == 0) if store is not None else None
-                if kept is None:
-                    todo.append(name)
-                else:
-                    results[name].append(kept)
-                    if progress:
-                        progress(f"{tag} {name}: kept from the earlier run in {store.out} (resume), {kept.status}")
+    Methods registered at run time (`methods.register`) are unknown to a fresh worker process:
+    one whose factory pickles by reference (a module-level function of a module the workers
+    can import) travels with its task and is registered there; the others (lambdas, local
+    functions) run in this process after the tasks. A task that fails (`Outcome.error`: its
+    worker died, or it could not start there) gives each of its methods the status
+    `TASK_LOST` + the reason (``--resume`` runs them again). ``progress``: the executor's line
+    per finished task; the workers of a local pool also print a line as each method starts."""
+    tasks: list[tuple[bool, Task]] = []
+    here: list[tuple[CompareRun, int, dynamics.Trajectories, list[str]]] = []
+    for i, run in enumerate(runs):
+        for k, seed in enumerate(run.seeds):
+            todo = run.todo(k)
             if not todo:
                 continue
-            data = system.dataset(train_size, seed=seed)
-            if data_transform is not None:
-                data = data_transform(data, seed)
-
-            def finished(r: MethodResult, _seed: int = seed, _first: bool = k == 0) -> None:
-                results[r.name].append(r)
-                if progress:
-                    tl = f"target loss {r.target_loss.mean():.3g}, energy {r.energy.mean():.3g}, " if r.ok else ""
-                    progress(f"[{system.name} seed {_seed}] {r.name}: {tl}train {r.train_seconds:.1f}s, plan {r.plan_seconds:.2f}s, {r.status}")
-                if store is not None:
-                    store.add(_seed, r, _first, y0, yf)
-                    write_partial(figures=r.train_seconds + r.plan_seconds >= PLOT_AFTER_SECONDS)
-
-            if jobs == 1:
-                trained: dict[str, tuple[Any, float, str, int]] = {}  # trainings that later methods share
-                for name in todo:
-                    if progress:
-                        progress(f"{tag} {name} ...")
-                    finished(run_method(name, system, data, y0, yf, preset=preset, seed=seed, trained=trained, budget=budget))
-            else:
-                _run_parallel(system, todo, data, y0, yf, preset, seed, jobs, threads, finished,
-                              (lambda msg, _t=tag: progress(f"{_t} {msg}")) if progress else None, budget)
-    except KeyboardInterrupt:
-        if store is not None:
-            write_partial(figures=True)
-        raise
-    summary = _summary(system, seeds, y0, train_size, preset, budget, results)
-    comp = Comparison(system, y0, yf, results, summary)
-    if store is not None:
-        write_tables(comp, store.out)
-        if plots:
-            from .plots import plot_comparison
-
-            plot_comparison(comp, store.out)
-    return comp
+            data = run.data(seed)
+            methods = {n: registry.lookup(n) for n in todo}
+            extras = {n: m.factory for n, m in methods.items() if m.family == "extra" and picklable(m.factory)}
+            shipped = [n for n in todo if methods[n].family != "extra" or n in extras]
+            if len(shipped) < len(todo):
+                here.append((run, seed, data, [n for n in todo if n not in shipped]))
+            announce = f"[{run.system.name} seed {seed}]" if run.progress and not executor.remote else None
+            for group in _groups(run.system, shipped, run.preset, seed, run.here):
+                args = (run.system, group, data, run.y0, run.yf, run.preset, seed, announce, run.budget,
+                        {n: extras[n] for n in group if n in extras})
+                label = f"{run.label} seed {seed}: {', '.join(group)}"
+                tasks.append((methods[group[0]].family != "diffusion", Task((i, seed, tuple(group)), _run_group, args, label)))
+    with contextlib.closing(executor.run([t for _, t in sorted(tasks, key=lambda p: p[0])], progress)) as outcomes:
+        for o in outcomes:
+            i, seed, group = o.key
+            for r in o.value if o.ok else [MethodResult(n, TASK_LOST + o.error) for n in group]:
+                runs[i].finished(seed, r)
+    for run, seed, data, names in here:
+        run.run_here(seed, data, names)
 
 
 def _groups(system: dynamics.ControlSystem, names: list[str], preset: str, seed: int,
@@ -651,23 +739,14 @@ def _groups(system: dynamics.ControlSystem, names: list[str], preset: str, seed:
     return groups
 
 
-def _worker_init(threads: int) -> None:
-    import torch
-
-    torch.set_num_threads(threads)
-
-
-def worker_pool(jobs: int, threads: int) -> ProcessPoolExecutor:
-    """``jobs`` spawned worker processes with ``threads`` torch threads each (spawn, not fork:
-    a forked torch process can deadlock on the parent's thread pool)."""
-    return ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_worker_init, initargs=(threads,))
-
-
 def _run_group(system: dynamics.ControlSystem, names: list[str], data: dynamics.Trajectories, y0: np.ndarray,
                yf: np.ndarray, preset: str, seed: int, announce: str | None,
-               budget: dict[str, Any] | None = None) -> list[MethodResult]:
-    """Worker: the methods of one group in order, sharing their training."""
+               budget: dict[str, Any] | None = None, extras: dict[str, registry.Factory] | None = None) -> list[MethodResult]:
+    """A task: the methods of one group in order, sharing their training; ``extras`` are
+    run-time registrations (name -> factory) to repeat in this worker first."""
+    for name, factory in (extras or {}).items():
+        if registry.lookup(name) is None:
+            registry.register(name, factory)
     trained: dict[str, tuple[Any, float, str, int]] = {}
     out = []
     for name in names:
@@ -675,46 +754,6 @@ def _run_group(system: dynamics.ControlSystem, names: list[str], data: dynamics.
             print(f"{announce} {name} ...", file=sys.stderr, flush=True)
         out.append(run_method(name, system, data, y0, yf, preset=preset, seed=seed, trained=trained, budget=budget))
     return out
-
-
-def _run_parallel(system: dynamics.ControlSystem, names: list[str], data: dynamics.Trajectories, y0: np.ndarray,
-                  yf: np.ndarray, preset: str, seed: int, jobs: int, threads: int,
-                  report: Callable[[MethodResult], None], progress: Callable[[str], None] | None,
-                  budget: dict[str, Any] | None = None) -> dict[str, MethodResult]:
-    """`compare`'s ``jobs > 1`` path: groups in worker processes, run-time registrations here.
-    Diffusion models (the longest trainings) are submitted first."""
-    family = {n: registry.lookup(n).family for n in names}
-    builtin = [n for n in names if family[n] != "extra"]
-    extra = [n for n in names if family[n] == "extra"]
-    groups = sorted(_groups(system, builtin, preset, seed, budget), key=lambda g: family[g[0]] != "diffusion")
-    done: dict[str, MethodResult] = {}
-    announce = f"[{system.name} seed {seed}]" if progress else None
-    pool = worker_pool(min(jobs, max(len(groups), 1)), threads)
-    try:
-        futures = {pool.submit(_run_group, system, g, data, y0, yf, preset, seed, announce, budget): g for g in groups}
-        for fut in as_completed(futures):
-            try:
-                rs = fut.result()
-            except Exception as exc:  # a worker that dies (memory, signal) fails its group only
-                rs = [MethodResult(n, f"failed: worker process: {type(exc).__name__}: {exc}") for n in futures[fut]]
-            for r in rs:
-                done[r.name] = r
-                report(r)
-    except KeyboardInterrupt:
-        # stop at once: the workers' unfinished groups are lost, the finished ones are recorded
-        workers = list(getattr(pool, "_processes", {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        for proc in workers:
-            proc.terminate()
-        raise
-    pool.shutdown()
-    trained: dict[str, tuple[Any, float, str, int]] = {}
-    for name in extra:
-        if progress:
-            progress(f"{name} ...")
-        done[name] = run_method(name, system, data, y0, yf, preset=preset, seed=seed, trained=trained)
-        report(done[name])
-    return done
 
 
 def write_tables(comp: Comparison, out: Path) -> None:

@@ -18,6 +18,11 @@ current settings and code and runs the rest, so a long report can be produced in
 sittings without mixing code versions; without it the folder is emptied and everything
 runs. The page's time is the sum of the units' own seconds.
 
+**Where.** Units run in this process, side by side in local processes (``--units-at-once``),
+or as tasks on an executor (``--executor ray``; `report`): the numbers are the same. Each
+unit's record names the node it ran on, and the page's per-unit table shows it. A unit that
+fails is named on the page instead of shown, and ``--resume`` runs it.
+
 **Budget.** The main comparison runs the methods of the paper's main table, the NMPC and the
 oracle (`MAIN_METHODS`; `LEFT_OUT` drops the NMPC from swing39's at preset cpu); SEDC's
 variants appear in the ablation. `TASKS` may give a unit fewer tasks than the preset's (the
@@ -29,11 +34,13 @@ report takes under three hours on a two-core laptop CPU with ``--units-at-once 2
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import hashlib
 import json
 import shutil
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,11 +50,13 @@ import numpy as np
 import scipy.linalg
 
 import dynamics
+from dynamics.data import atomic_write
 from dynamics.metrics import evaluate
 
 from . import experiments, paper
 from . import methods as registry
-from .harness import compare, fmt, markdown_table, worker_pool, write_json, write_text
+from .executors import Executor, LocalExecutor, Task, describe_exception, node_name
+from .harness import compare, fmt, markdown_table, write_json, write_text
 
 SECTIONS = ("main", "additions", "sweep", "ablate", "dmd-gamma", "dmd-order", "rank-deficient", "nonaffine", "noise", "linear-check")
 MAIN_SYSTEMS = ("pendulum", "kuramoto", "burgers", "swing39")
@@ -99,9 +108,11 @@ BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
     },
 }
 #: Source folders whose files enter `code_version` (the report's own text and the paper's
-#: numbers do not change a measured figure and are left out).
+#: numbers do not change a measured figure and are left out; nor does where the work runs,
+#: `comparisons.executors`, whose executors the tests hold to the same numbers).
 _CODE_PACKAGES = ("dynamics", "sedc", "classical", "comparisons")
-_PRESENTATION = {"comparisons/report.py", "comparisons/paper.py", "comparisons/cli.py", "comparisons/__main__.py", "comparisons/plots.py"}
+_PRESENTATION = {"comparisons/report.py", "comparisons/paper.py", "comparisons/cli.py", "comparisons/__main__.py", "comparisons/plots.py",
+                 "comparisons/executors.py"}
 
 
 def code_version() -> str:
@@ -124,7 +135,8 @@ def code_version() -> str:
 @dataclass(frozen=True)
 class Context:
     """What every unit runs with: ``out`` the report folder, the preset, seeds and default
-    task count, worker processes ``jobs`` of ``threads`` torch threads, and a progress sink."""
+    task count, worker processes ``jobs`` of ``threads`` torch threads, a progress sink, and
+    the diffusion methods' torch ``device`` (None: the preset's, the CPU)."""
 
     out: Path
     preset: str
@@ -133,14 +145,17 @@ class Context:
     jobs: int
     threads: int
     progress: Callable[[str], None] | None
+    device: str | None = None
 
     def tasks(self, unit: str) -> int:
         """Tasks of ``unit``: the budget's (`TASKS`) if it names one below ``n_tasks``, else ``n_tasks``."""
         return min(self.n_tasks, TASKS.get(self.preset, {}).get(unit, self.n_tasks))
 
     def budget(self, unit: str) -> dict[str, Any] | None:
-        """The diffusion methods' training budget of ``unit`` (`BUDGETS`), or None for the preset's own."""
-        return BUDGETS.get(self.preset, {}).get(unit) or None
+        """The diffusion methods' training budget of ``unit`` (`BUDGETS`, with ``device`` when
+        one is set), or None for the preset's own."""
+        budget = BUDGETS.get(self.preset, {}).get(unit) or None
+        return {**(budget or {}), "device": self.device} if self.device else budget
 
     def budget_flags(self, unit: str) -> str:
         """`` --budget FIELD=VALUE`` for each field of ``unit``'s budget ('' for none)."""
@@ -738,23 +753,59 @@ def _run_unit(unit: Unit, ctx: Context, settings: dict[str, Any], version: str) 
     start = time.perf_counter()
     data = unit.run(ctx)
     rec = {"unit": unit.name, "settings": settings, "code_version": version, "seconds": time.perf_counter() - start,
-           "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "data": data}
+           "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "node": node_name(),
+           "data": data}
     path = ctx.out / "units" / f"{unit.name}.json"
     write_json(path, rec)
     return json.loads(path.read_text())  # the page renders what was stored, resumed or not
 
 
 def _run_unit_worker(name: str, out: str, preset: str, seeds: list[int], n_tasks: int, jobs: int, threads: int,
-                     settings: dict[str, Any], version: str, verbose: bool) -> dict[str, Any]:
-    """`_run_unit` in a worker process of `report`'s ``units_at_once`` pool (units are closures:
-    the worker looks its unit up by name)."""
-    ctx = Context(Path(out), preset, seeds, n_tasks, jobs, threads, stderr_progress if verbose else None)
+                     settings: dict[str, Any], version: str, verbose: bool, device: str | None = None) -> dict[str, Any]:
+    """`_run_unit` as a task of `report`'s executor (units are closures: the worker looks its
+    unit up by name)."""
+    ctx = Context(Path(out), preset, seeds, n_tasks, jobs, threads, stderr_progress if verbose else None, device)
     return _run_unit(select_units((name,))[0], ctx, settings, version)
+
+
+def _run_unit_shipped(name: str, preset: str, seeds: list[int], n_tasks: int, threads: int, settings: dict[str, Any],
+                      version: str, verbose: bool, device: str | None = None) -> dict[str, Any]:
+    """A unit as a task on another machine (`Executor.remote`): run it in a temporary folder
+    there and return ``{"record": ..., "files": {path: bytes}}``, every file it wrote, for
+    `_keep_shipped` to write into the report folder here."""
+    with tempfile.TemporaryDirectory(prefix=f"sedc-report-{name}-") as tmp:
+        rec = _run_unit_worker(name, tmp, preset, seeds, n_tasks, 1, threads, settings, version, verbose, device)
+        files = {f.relative_to(tmp).as_posix(): f.read_bytes() for f in sorted(Path(tmp).rglob("*")) if f.is_file()}
+    return {"record": rec, "files": files}
+
+
+def _keep_shipped(out: Path, name: str, shipped: dict[str, Any]) -> dict[str, Any]:
+    """Write a shipped unit (`_run_unit_shipped`) into ``out``: its folder replaced whole, each
+    file atomically, the unit's record last (a unit without its record reruns on --resume)."""
+    record = f"units/{name}.json"
+    if (out / name).is_dir():
+        shutil.rmtree(out / name)
+    for rel, data in shipped["files"].items():
+        if rel != record:
+            atomic_write(out / rel, lambda tmp, _d=data: Path(tmp).write_bytes(_d))
+    write_json(out / record, shipped["record"])
+    return json.loads((out / record).read_text())
+
+
+class ReportIncomplete(RuntimeError):
+    """Some units failed: ``failed`` maps each to the reason; the page at ``page`` holds the
+    others, and ``report(..., resume=True)`` runs exactly the missing ones."""
+
+    def __init__(self, page: Path, failed: dict[str, str]) -> None:
+        self.page, self.failed = page, dict(failed)
+        super().__init__(f"{len(failed)} report unit(s) failed ({'; '.join(f'{u}: {r}' for u, r in failed.items())}); "
+                         f"{page} holds the others; --resume runs the missing ones")
 
 
 def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
            sections: tuple[str, ...] = SECTIONS, progress: Callable[[str], None] | None = print, jobs: int = 1,
-           threads: int = 1, resume: bool = False, units_at_once: int = 1) -> Path:
+           threads: int = 1, resume: bool = False, units_at_once: int = 1, executor: Executor | None = None,
+           device: str | None = None) -> Path:
     """Run the units of ``sections`` into ``out`` and write the page; returns its path.
 
     Without ``resume`` the folder is emptied first (it must be empty or hold an earlier report:
@@ -765,9 +816,21 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
     spawned process of its own (longest first, by `EXPECTED_MINUTES`); every unit's numbers
     are those it has alone, as each runs from its own seeds. On a two-core machine
     ``units_at_once=2, jobs=1, threads=1`` keeps both cores busy; ``jobs`` alone cannot (the
-    sweep and the noise study train one method per row)."""
+    sweep and the noise study train one method per row).
+
+    ``executor`` (`comparisons.executors`, e.g. a `RayExecutor`; not beside ``units_at_once >
+    1``) runs every unit as one task, longest first, its methods one after another inside it
+    with the executor's torch threads; a unit that ran on another machine sends back the
+    files it wrote (`_run_unit_shipped`). ``device`` (``"cuda"``) trains the diffusion methods
+    there (a unit setting, in its budget). Each unit's record names the node it ran on.
+
+    A unit that fails (its task raised, or its worker died on every try) is left out of the
+    page, which says so; the others go on, and after the page is written `ReportIncomplete`
+    names the failed units (``resume=True`` then runs exactly those)."""
     if isinstance(units_at_once, bool) or not isinstance(units_at_once, int) or units_at_once < 1:
         raise ValueError(f"units_at_once must be a positive int; got {units_at_once!r}")
+    if executor is not None and units_at_once > 1:
+        raise ValueError(f"units_at_once={units_at_once} beside an executor: the executor decides how many units run at once")
     out = Path(out)
     units = select_units(tuple(sections))
     if out.exists() and any(out.iterdir()) and not resume:
@@ -776,9 +839,10 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
         shutil.rmtree(out)
     (out / "units").mkdir(parents=True, exist_ok=True)
     n_tasks = n_tasks or experiments.TASKS[preset]
-    ctx = Context(out, preset, list(seeds), n_tasks, jobs, threads, progress)
+    ctx = Context(out, preset, list(seeds), n_tasks, jobs, threads, progress, device)
     version = code_version()
     records: dict[str, dict[str, Any]] = {}
+    failed: dict[str, str] = {}
     pending: list[tuple[Unit, dict[str, Any]]] = []
     for unit in units:
         settings = {"preset": preset, "seeds": list(seeds), "n_tasks": ctx.tasks(unit.name), "budget": ctx.budget(unit.name)}
@@ -789,17 +853,31 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
             records[unit.name] = rec
             if progress:
                 progress(f"[report] {unit.name}: kept ({rec['seconds'] / 60:.1f} min, finished {rec['finished']})")
-    if units_at_once > 1 and len(pending) > 1:
-        pending.sort(key=lambda p: -EXPECTED_MINUTES.get(p[0].name, 0.0))
-        with worker_pool(min(units_at_once, len(pending)), threads) as pool:
-            futures = [pool.submit(_run_unit_worker, u.name, str(out), preset, list(seeds), n_tasks, jobs, threads, st, version,
-                                   progress is not None) for u, st in pending]
-            for (u, _), fut in zip(pending, futures):
-                records[u.name] = fut.result()
-    else:
+    if executor is None and (units_at_once == 1 or len(pending) < 2):
         for u, st in pending:
-            records[u.name] = _run_unit(u, ctx, st, version)
-    return write_page(out, units, records, preset, seeds, n_tasks, version)
+            try:
+                records[u.name] = _run_unit(u, ctx, st, version)
+            except Exception as exc:  # noqa: BLE001 - a failed unit is left out of the page and reruns on --resume
+                failed[u.name] = describe_exception(exc)
+    else:
+        pending.sort(key=lambda p: -EXPECTED_MINUTES.get(p[0].name, 0.0))
+        ex = executor or LocalExecutor(min(units_at_once, len(pending)), threads)
+        if ex.remote:
+            tasks = [Task(u.name, _run_unit_shipped, (u.name, preset, list(seeds), n_tasks, ex.threads, st, version,
+                                                      progress is not None, device), f"report {u.name}") for u, st in pending]
+        else:
+            tasks = [Task(u.name, _run_unit_worker, (u.name, str(out), preset, list(seeds), n_tasks, jobs, threads, st, version,
+                                                     progress is not None, device), f"report {u.name}") for u, st in pending]
+        with contextlib.closing(ex.run(tasks, progress)) as outcomes:
+            for o in outcomes:
+                if not o.ok:
+                    failed[o.key] = o.error
+                else:
+                    records[o.key] = _keep_shipped(out, o.key, o.value) if ex.remote else o.value
+    page = write_page(out, [u for u in units if u.name in records], records, preset, seeds, n_tasks, version, failed)
+    if failed:
+        raise ReportIncomplete(page, failed)
+    return page
 
 
 def _wall_clock(records: dict[str, dict[str, Any]]) -> tuple[float, int]:
@@ -818,16 +896,19 @@ def _wall_clock(records: dict[str, dict[str, Any]]) -> tuple[float, int]:
 
 
 def write_page(out: Path, units: list[Unit], records: dict[str, dict[str, Any]], preset: str, seeds: list[int],
-               n_tasks: int, version: str) -> Path:
-    """Assemble ``out/README.md`` and ``out/timings.json`` from the units' records."""
+               n_tasks: int, version: str, failed: dict[str, str] | None = None) -> Path:
+    """Assemble ``out/README.md`` and ``out/timings.json`` from the records of ``units``;
+    ``failed`` (unit -> reason) are named on the page, with the command that runs them."""
+    failed = dict(failed or {})
     total = sum(r["seconds"] for r in records.values())
     wall, most = _wall_clock(records)
     by_section: dict[str, float] = {}
     for u in units:
         by_section[u.section] = by_section.get(u.section, 0.0) + records[u.name]["seconds"]
     seed_arg = ",".join(map(str, seeds))
-    sel = "" if len(units) == len(UNITS) else " --sections " + ",".join(u.name for u in units)
-    finished = sorted(r["finished"] for r in records.values())
+    asked = [u for u in UNITS if u in units or u.name in failed]
+    sel = "" if len(asked) == len(UNITS) else " --sections " + ",".join(u.name for u in asked)
+    finished = sorted(r["finished"] for r in records.values()) or ["(none)"]
     header = [
         "# Reproduction report", "",
         f"Regenerated by `python -m comparisons report --preset {preset} --seeds {seed_arg} --tasks {n_tasks}{sel}` "
@@ -839,11 +920,14 @@ def write_page(out: Path, units: list[Unit], records: dict[str, dict[str, Any]],
         "toolkit's cards, which fix details the paper leaves open, so absolute numbers need not match.", "",
         *([f"This page holds {len(units)} of the report's {len(UNITS)} units; not on it yet: "
            f"{', '.join(u.name for u in UNITS if u not in units)}.", ""] if len(units) < len(UNITS) else []),
+        *([f"Failed in this run, so not on the page: {'; '.join(f'{u}: {r}' for u, r in failed.items())}. The same "
+           "command with `--resume` runs exactly these.", ""] if failed else []),
         "Each unit's tasks, its diffusion methods' training budget (SEDCConfig fields replacing the preset's; "
-        "'preset' = none), minutes and finishing time:", "",
-        "| unit | tasks | budget | minutes | finished |", "|---|---|---|---|---|",
+        "'preset' = none), minutes, finishing time and the node it ran on:", "",
+        "| unit | tasks | budget | minutes | finished | node |", "|---|---|---|---|---|---|",
         *(f"| {u.name} | {records[u.name]['settings']['n_tasks']} | {_budget_text(records[u.name]['settings'].get('budget'))} | "
-          f"{records[u.name]['seconds'] / 60:.1f} | {records[u.name]['finished']} |" for u in units),
+          f"{records[u.name]['seconds'] / 60:.1f} | {records[u.name]['finished']} | {records[u.name].get('node', '—')} |"
+          for u in units),
         "",
     ]
     summaries = {records[u.name]["data"]["system"]: records[u.name]["data"]["summary"] for u in units if u.section == "main"}
@@ -864,5 +948,7 @@ def write_page(out: Path, units: list[Unit], records: dict[str, dict[str, Any]],
     write_text(page, "\n".join(body))
     write_json(out / "timings.json", {"total_seconds": total, "wall_clock_seconds": wall, "sections": by_section,
                                       "units": {u.name: records[u.name]["seconds"] for u in units},
+                                      "nodes": {u.name: records[u.name].get("node") for u in units},
+                                      **({"failed": failed} if failed else {}),
                                       "preset": preset, "seeds": list(seeds), "n_tasks": n_tasks, "code_version": version})
     return page
