@@ -5,8 +5,17 @@ Run ``python -m comparisons <subcommand> --help`` for each one's options.
 
 Every usage error — argparse's own, and every bad value found before the work starts (an
 unknown system or method, a bad ``--param``, ``--budget``, ``--seeds`` or ``--tasks-file``, an
-output folder that cannot be written) — prints ``error: ...`` and exits with code 2. Ctrl-C
-stops cleanly with exit code 130, after saying what is on disk and how to resume.
+output folder that cannot be written, executor options that do not fit, ``--executor ray``
+without Ray installed or without a cluster at ``--address``) — prints ``error: ...`` and exits
+with code 2. Ctrl-C stops cleanly with exit code 130, after saying what is on disk and how to
+resume (on Ray the unfinished tasks are cancelled). A report whose units did not all finish
+exits with code 1 after writing the page of the others.
+
+Where the work runs (every subcommand): ``--executor local`` (default: this process, or
+``--jobs N`` worker processes, ``--units-at-once N`` for the report) or ``--executor ray``
+(`comparisons.executors.RayExecutor`: ``--address auto|HOST:PORT``, by default a local Ray
+instance of the CPUs this process may use; ``--cpus-per-task`` and ``--gpus-per-task``, one
+CPU and no GPU by default; ``--threads`` torch threads per task, by default the task's CPUs).
 """
 
 from __future__ import annotations
@@ -26,8 +35,9 @@ import dynamics
 
 from . import experiments
 from . import methods as registry
+from .executors import Executor, free_cpus, make_executor
 from .harness import check_out, compare, markdown_table
-from .report import SECTIONS, report, stderr_progress
+from .report import SECTIONS, ReportIncomplete, report, stderr_progress
 
 PRESETS = ("smoke", "cpu", "paper")
 
@@ -49,6 +59,17 @@ def _int_at_least(low: int, what: str) -> Any:
 
 _positive_int = _int_at_least(1, "positive")
 _nonnegative_int = _int_at_least(0, "non-negative")
+
+
+def _resource(text: str) -> float:
+    """An argparse type: a finite number >= 0 (CPUs or GPUs per task; fractions allowed)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0 such as 1 or 0.5; got {text!r}")
+    return value
 
 
 def _value(text: str) -> Any:
@@ -88,20 +109,46 @@ def _budget_item(text: str) -> tuple[str, Any]:
         raise argparse.ArgumentTypeError(f"--budget {key}: {exc}") from None
 
 
-def _budget(args: argparse.Namespace) -> dict[str, Any] | None:
-    """``--budget`` pairs as a dict (None when absent), checked by `methods.check_budget`
-    (unknown fields, bad values, ``train_steps=0``, a device that is not here: ValueError)."""
+def _budget(args: argparse.Namespace, executor: Executor) -> dict[str, Any] | None:
+    """``--budget`` pairs and ``--device`` as a dict (None when absent), checked by
+    `methods.check_budget` (unknown fields, bad values, ``train_steps=0``, a device that is not
+    here: ValueError; on Ray a GPU device is checked against the cluster instead,
+    `Executor.local_budget`)."""
     pairs = dict(getattr(args, "budget", None) or [])
+    device = getattr(args, "device", None)
+    if device is not None:
+        if pairs.get("device", device) != device:
+            raise ValueError(f"--device {device} and --budget device={pairs['device']} disagree; give one of them")
+        pairs["device"] = device
+    _check_device(args, pairs.get("device"))
     try:
-        return registry.check_budget(pairs, args.preset)
+        registry.check_budget(executor.local_budget(pairs), args.preset)
     except ValueError as exc:
         raise ValueError(f"--{exc}") from None
+    return pairs or None
+
+
+def _check_device(args: argparse.Namespace, device: str | None) -> None:
+    """On Ray a CUDA device needs GPUs per task, and GPUs per task need a CUDA device."""
+    gpus = getattr(args, "gpus_per_task", None) or 0
+    if args.executor == "ray" and str(device or "cpu").startswith("cuda") and gpus <= 0:
+        raise ValueError("--device cuda on Ray needs --gpus-per-task > 0 (Ray hides the GPUs from tasks that ask for none)")
+    if gpus > 0 and not str(device or "cpu").startswith("cuda"):
+        raise ValueError(f"--gpus-per-task {gpus:g} without --device cuda: the methods would train on the CPU beside an "
+                         "idle GPU")
+
+
+def _device_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--device", choices=("cpu", "cuda"), default=None,
+                   help="torch device of the diffusion methods (default: the preset's, cpu); the same as "
+                        "--budget device=...; on Ray give --gpus-per-task too")
 
 
 def _budget_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--budget", type=_budget_item, action="append", default=[], metavar="FIELD=VALUE",
                    help="an SEDCConfig field that replaces the preset's in every diffusion method, except where the "
                         "method fixes it (e.g. --budget gsf_samples=100 --budget train_steps=1500); repeatable")
+    _device_arg(p)
 
 
 def _seeds(args: argparse.Namespace) -> list[int]:
@@ -134,6 +181,17 @@ def _common(p: argparse.ArgumentParser, out: str, resume: str | None = None) -> 
                    help="worker processes that train and plan the methods side by side, with the results of "
                         "--jobs 1 (default 1; kuramoto --methods all --preset cpu on two cores: 31 min with --jobs 2, "
                         "the methods' own times add up to 60)")
+    p.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="where the work runs: local (default; this process, or --jobs worker processes) or ray (a Ray "
+                        "cluster, see --address; needs the ray extra: pip install \"sedc-toolkit[ray]\"); the numbers "
+                        "are the same")
+    p.add_argument("--address", default=None, metavar="auto|HOST:PORT",
+                   help="with --executor ray: the cluster to use (auto: the one `ray start` started on this machine); "
+                        "default: start a local Ray instance of the CPUs this process may use, stopped at the end")
+    p.add_argument("--cpus-per-task", type=_resource, default=None, metavar="N",
+                   help="with --executor ray: CPUs each task asks for (default 1); --threads defaults to it")
+    p.add_argument("--gpus-per-task", type=_resource, default=None, metavar="N",
+                   help="with --executor ray and --device cuda: GPUs each task asks for (default 0)")
     if resume:
         p.add_argument("--resume", action="store_true", help=resume)
 
@@ -221,8 +279,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="keep the units already in --out that ran with the same settings and code version; run the rest")
     p.add_argument("--units-at-once", type=_positive_int, default=1,
                    help="units run side by side, each in a process of its own, longest first (default 1; on two cores "
-                        "use 2, with one torch thread each: the 15 units take 6.2 core-hours, about 3.1 h two at a time)")
+                        "use 2, with one torch thread each: the 15 units take 6.2 core-hours, about 3.1 h two at a time; "
+                        "with --executor ray every unit is a task and the cluster decides)")
     _common(p, "docs/results")
+    _device_arg(p)
     return parser
 
 
@@ -267,7 +327,7 @@ def _tasks(system: dynamics.ControlSystem, args: argparse.Namespace, seed: int) 
     return system.tasks(experiments.TASKS[args.preset] if args.tasks is None else args.tasks, seed=seed)
 
 
-def cmd_compare(args: argparse.Namespace, argv: Sequence[str]) -> int:
+def cmd_compare(args: argparse.Namespace, argv: Sequence[str], executor: Executor) -> int:
     system = dynamics.make(args.system, **dict(args.param))
     seeds = _seeds(args)
     if args.train_size is not None:
@@ -280,10 +340,10 @@ def cmd_compare(args: argparse.Namespace, argv: Sequence[str]) -> int:
         train_size = experiments.default_train_size(system, args.preset)
     names = registry.resolve(args.methods, system)
     y0, yf = _tasks(system, args, seeds[0])
-    budget = _budget(args)
-    check_out(args.out)
+    budget = _budget(args, executor)
+    _ready(Path(args.out), executor)
     comp = compare(system, names, train_size, y0, yf, seeds=seeds, preset=args.preset, out=Path(args.out), progress=_progress(args),
-                   jobs=args.jobs, threads=args.threads, budget=budget, resume=args.resume)
+                   budget=budget, resume=args.resume, **_where(args, executor))
     print(markdown_table(comp.summary["methods"], f"{system.name} — `{_command(argv)}`"))
     print(f"wrote {Path(args.out) / 'results.json'}")
     return 0
@@ -293,12 +353,32 @@ def _command(argv: Sequence[str]) -> str:
     return "python -m comparisons " + " ".join(shlex.quote(a) for a in argv)
 
 
-def free_cpus() -> int:
-    """CPUs this process may run on (its affinity mask where the OS has one, else the count)."""
-    try:
-        return len(os.sched_getaffinity(0)) or 1
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
+def executor_of(args: argparse.Namespace) -> Executor:
+    """The executor the options ask for (`executors.make_executor`); call it before
+    `set_threads`, which fills in ``--threads``. Ray options beside ``--executor local``,
+    ``--jobs`` or ``--units-at-once`` above 1 beside ``--executor ray``, and Ray missing, are
+    ValueErrors (usage errors)."""
+    if args.executor == "ray" and getattr(args, "units_at_once", 1) > 1:
+        raise ValueError(f"--units-at-once {args.units_at_once} sizes the local process pool; with --executor ray every "
+                         "unit is a task and the cluster's CPUs and --cpus-per-task decide how many run at once")
+    return make_executor(args.executor, jobs=args.jobs, threads=args.threads or 1, address=args.address,
+                         cpus_per_task=args.cpus_per_task, gpus_per_task=args.gpus_per_task,
+                         thread_count_given=args.threads is not None)
+
+
+def _where(args: argparse.Namespace, executor: Executor) -> dict[str, Any]:
+    """The keyword arguments that say where the work runs: ``jobs`` and ``threads`` locally
+    (the work functions build their own local pool), ``executor`` on Ray."""
+    if executor.name == "local":
+        return {"jobs": args.jobs, "threads": args.threads}
+    return {"executor": executor}
+
+
+def _ready(out: Path, executor: Executor) -> None:
+    """The last checks before any work: the output folder (`check_out`), then the executor's
+    connection (`Executor.start`: a Ray cluster that cannot be reached is a usage error)."""
+    check_out(out)
+    executor.start()
 
 
 def set_threads(args: argparse.Namespace) -> int:
@@ -339,73 +419,85 @@ def main(argv: Sequence[str] | None = None) -> int:
     130 when interrupted (Ctrl-C), after saying what is on disk and how to resume."""
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    executor = None
     try:
+        executor = executor_of(args)
         set_threads(args)
-        return _dispatch(args, argv)
+        return _dispatch(args, argv, executor)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except ReportIncomplete as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"\n{_interrupted(args, argv)}", file=sys.stderr, flush=True)
         return 130
+    finally:
+        if executor is not None:
+            executor.close()
 
 
-def _dispatch(args: argparse.Namespace, argv: Sequence[str]) -> int:
+def _dispatch(args: argparse.Namespace, argv: Sequence[str], executor: Executor) -> int:
     command = _command(argv)
     out = Path(args.out)
     if args.command == "compare":
-        return cmd_compare(args, argv)
+        return cmd_compare(args, argv, executor)
     seeds = _seeds(args)
     progress = _progress(args)
-    budget = _budget(args) if hasattr(args, "budget") else None
-    kw = dict(preset=args.preset, seeds=seeds, n_tasks=args.tasks, progress=progress, jobs=args.jobs, threads=args.threads,
-              budget=budget)
+    budget = _budget(args, executor) if hasattr(args, "budget") else None
+    kw = dict(preset=args.preset, seeds=seeds, n_tasks=args.tasks, progress=progress, budget=budget, **_where(args, executor))
     grid = dict(kw, resume=getattr(args, "resume", False))
     system = dynamics.make(args.system, **dict(args.param)) if hasattr(args, "system") else None
     if args.command == "linear-check":
         if not isinstance(system, dynamics.LinearSystem):
             raise ValueError(f"linear-check needs a LinearSystem (e.g. oscillator, rank_deficient); got {system.name!r}")
-        check_out(out)
+        _ready(out, executor)
         table = experiments.linear_check(system, out, command, preset=args.preset, seed=seeds[0], n_tasks=args.tasks,
-                                         train_size=args.train_size, progress=progress,
-                                         jobs=args.jobs, threads=args.threads, budget=budget)
+                                         train_size=args.train_size, progress=progress, budget=budget,
+                                         **_where(args, executor))
         print(experiments.linear_check_markdown(table))
         print(f"wrote {out / 'results.json'}")
         return 0
     if args.command == "additions":
-        check_out(out)
+        _ready(out, executor)
         table = experiments.additions(system, out, command, train_size=args.train_size, oracle=not args.no_oracle, **grid)
         print(experiments.additions_markdown(table))
         print(f"wrote {out / 'results.json'}")
         return 0
     if args.command == "report":
         sections = tuple(x.strip() for x in args.sections.split(",") if x.strip())
-        check_out(out)
+        _check_device(args, args.device)
+        if args.device == "cuda" and executor.name == "local":
+            registry.check_budget({"device": "cuda"}, args.preset)
+        _ready(out, executor)
+        where = {"executor": executor, "threads": executor.threads} if executor.name == "ray" else {
+            "jobs": args.jobs, "threads": args.threads, "units_at_once": args.units_at_once}
         page = report(out, preset=args.preset, seeds=seeds, n_tasks=args.tasks, sections=sections, progress=progress,
-                      jobs=args.jobs, threads=args.threads, resume=args.resume, units_at_once=args.units_at_once)
+                      resume=args.resume, device=args.device, **where)
         print(f"wrote {page}")
         return 0
     if args.command == "sweep":
         fractions = _fractions(args.fractions)
         methods = registry.resolve(args.methods, system)
-        check_out(out)
+        _ready(out, executor)
         table = experiments.sweep(system, methods, out, command, fractions=fractions, **grid)
     elif args.command == "ablate":
-        check_out(out)
+        _ready(out, executor)
         table = experiments.ablate(system, out, command, **grid)
     elif args.command == "dmd-gamma":
-        check_out(out)
+        _ready(out, executor)
         table = experiments.dmd_gamma(out, command, train_size=args.train_size, **grid)
     elif args.command == "dmd-order":
-        check_out(out)
+        _ready(out, executor)
         table = experiments.dmd_order(out, command, train_size=args.train_size, **grid)
     elif args.command == "noise":
         methods = registry.resolve(args.methods, system)
-        check_out(out)
+        _ready(out, executor)
         table = experiments.noise(system, out, command, methods=methods, train_size=args.train_size, **grid)
     elif args.command == "swing":
         methods = registry.resolve(args.methods, dynamics.make("swing39"))
-        check_out(out)
+        _ready(out, executor)
         table = experiments.swing(out, command, methods=methods, train_size=args.train_size, **grid)
     else:  # argparse restricts the choices; this line is unreachable
         raise ValueError(f"unknown command {args.command!r}")
