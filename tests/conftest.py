@@ -10,6 +10,9 @@ import torch
 
 torch.set_num_threads(1)
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # subprocesses (CLI and example tests) too
+# Ray clusters the tests start (and those of their subprocesses) listen on the loopback
+# address only, not on the machine's network address (read when Ray is first imported).
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 
 @pytest.fixture(autouse=True, scope="session")

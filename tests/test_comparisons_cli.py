@@ -280,6 +280,12 @@ BAD_INPUT = {
     "budget-device-cuda": (["--budget", "device=cuda"], r"--budget: device='cuda' asks for a GPU, but torch finds no CUDA device here"),
     "out-is-a-file": (["--out", "{text}"], r"output folder .*tasks.txt is a file; expected a folder"),
     "fraction-out-of-range": (["--fraction", "2"], r"--fraction must lie in \(0, 1\]; got 2.0"),  # was exit code 1
+    "address-without-ray": (["--address", "auto"], r"--address applies only to --executor ray"),
+    "jobs-beside-ray": (["--executor", "ray", "--jobs", "2"], r"--jobs 2 sizes the local process pool; with --executor ray"),
+    "cpus-per-task-negative": (["--executor", "ray", "--cpus-per-task", "-1"], r"--cpus-per-task: expected a number >= 0"),
+    "gpus-without-cuda": (["--executor", "ray", "--gpus-per-task", "1"], r"--gpus-per-task 1 without --device cuda"),
+    "cuda-on-ray-without-gpus": (["--executor", "ray", "--device", "cuda"], r"--device cuda on Ray needs --gpus-per-task > 0"),
+    "device-disagrees": (["--device", "cpu", "--budget", "device=cuda"], r"--device cpu and --budget device=cuda disagree"),
 }
 
 
@@ -291,6 +297,8 @@ def test_bad_input_is_a_usage_error_before_any_work(case: str, tmp_path, capsys)
 
     if case == "budget-device-cuda" and torch.cuda.is_available():
         pytest.skip("a CUDA device is present")
+    if case in ("gpus-without-cuda", "cuda-on-ray-without-gpus"):
+        pytest.importorskip("ray")  # the test extra installs it; without it the message is about installing Ray
     (tmp_path / "tasks.txt").write_text("0.1 0.2\n0.3 0.4\n")
     fill = {"tasks": str(_tasks_npz(tmp_path)), "tmp": str(tmp_path), "text": str(tmp_path / "tasks.txt")}
     extra, message = BAD_INPUT[case]
