@@ -213,6 +213,38 @@ def _medians(folder: Path, methods: list[str]) -> str:
             + ", ".join(f"{m} {np.median(v['target_loss']):.3g}" for m, v in sc.items()) + ".\n")
 
 
+def _stepwise(folder: Path, rows: dict[str, str], alpha: float = 0.05) -> str:
+    """A table of what each row changes against the row above it, over the same tasks (first
+    seed): median per-task target loss and energy, and for each the two-sided Wilcoxon
+    signed-rank test on the per-task pairs (``scipy.stats.wilcoxon``; identical pairs dropped).
+    A change reads "lower" or "higher" only where p < ``alpha``, else "same" (p shown); equal
+    arrays read "identical". ``rows``: label -> method, in table order. Empty when fewer than
+    two rows left controls."""
+    import scipy.stats
+
+    sc = _scores(folder, list(rows.values()))
+    labels = [k for k, m in rows.items() if m in sc]
+    if len(labels) < 2:
+        return ""
+
+    def verdict(a: np.ndarray, b: np.ndarray) -> str:
+        if np.array_equal(a, b):
+            return "identical"
+        p = scipy.stats.wilcoxon(b, a).pvalue
+        word = ("lower" if np.median(b - a) < 0 else "higher") if p < alpha else "same"
+        return f"{word} (p = {p:.2g})"
+
+    lines = [f"Each row against the row above, per task (paired Wilcoxon signed-rank test, a change counted at p < {alpha}):", "",
+             "| row | median target loss | target loss | median energy | energy |", "|---|---|---|---|---|"]
+    first = sc[rows[labels[0]]]
+    lines.append(f"| {labels[0]} | {np.median(first['target_loss']):.3g} | — | {np.median(first['energy']):.3g} | — |")
+    for prev, label in zip(labels, labels[1:]):
+        a, b = sc[rows[prev]], sc[rows[label]]
+        lines.append(f"| {label} | {np.median(b['target_loss']):.3g} | {verdict(a['target_loss'], b['target_loss'])} | "
+                     f"{np.median(b['energy']):.3g} | {verdict(a['energy'], b['energy'])} |")
+    return "\n".join(lines) + "\n"
+
+
 def _grid_medians(table: dict[str, Any], folder: Path) -> str:
     """A table of the median per-task target loss per row and method of a grid experiment."""
     rows = table["rows"]
@@ -359,7 +391,7 @@ def _additions_unit(name: str) -> Unit:
                                      f"python -m comparisons additions --system {name} {ctx.common(unit)}", **ctx.kw(unit))
 
     def findings(table: dict[str, Any], folder: Path) -> str:
-        return _medians(folder, [s["method"] for s in table["rows"].values()])
+        return _stepwise(folder, {label: row["method"] for label, row in table["rows"].items()})
 
     return Unit(unit, "additions", run, lambda t: experiments.additions_markdown(t), findings)
 
@@ -685,6 +717,27 @@ READINGS: dict[str, tuple[str, str]] = {
         "diffusion, at this budget, generates controls that do not match its states and ends further away than doing "
         "nothing (energy 1.49). What would work is an inverse that picks one preimage (e.g. the least-norm solution of "
         "u1² − u2² = s); not built."
+    )),
+    "additions-kuramoto": ("e87c724e7989", (
+        "`sedc-paper` misses the target (mean 0.115, median 1.3e-2) at 13.5× J*; its autoregressive MLP inverse model "
+        "is its weak part (at preset cpu's full training its controls have RMSE 0.22 on true held-out trajectories, "
+        "`python bench/sedc.py kuramoto --method sedc-paper`). The toolkit's inverse model cuts the median target loss"
+        " to 1.9e-7 but spends more (25× J*): the paper's mean-shift guidance hardly moves the plan, so the controls "
+        "follow the random data. Guidance on the clean estimate brings the energy to 3.6× J*, and the final descent "
+        "steps to 1.00× at 2.9e-6. The projection and least-norm leave every control unchanged here (the data show "
+        "full actuation and no control null space). GSF's fine-tuning scheme lowers the target loss (median 4.3e-8 → "
+        "2.8e-8, p = 1e-4) at the same energy; the toolkit's sizes change neither at this budget (p = 0.39 and 0.32; "
+        "the mean 1.4e-5 against 1.8e-6 is carried by a few tasks)."
+    )),
+    "additions-pendulum": ("e87c724e7989", (
+        "`sedc-paper` hardly acts: energy 6.5e-6 (0.003 × J*) and target loss 7.5e-4, where no control at all gives 7.47e-4. Its "
+        "U-Net widths scale with the diffused channels ({2, 4, 8} for the pendulum's two states, 34 k parameters), and"
+        " the state plans it generates are not consistent with θ̇ = ω: the toolkit's inverse model, which recovers "
+        "controls from transitions exactly, turns those inconsistencies into huge controls (target loss 19, energy "
+        "2.2e5 × J*), and guidance on the clean estimate alone does not repair them. The projection onto the transition"
+        " constraints learned from the data makes the plans reach the target (median 6.9e-8) at a high energy (median"
+        " 115); the final descent steps cut the energy 400×; GSF changes neither significantly; the toolkit's sizes "
+        "(U-Net base 16, 702 k parameters against 163 k) cut the median target loss 6× and the energy to 1.9× J*."
     )),
     "linear-check": ("23dd1154e508", (
         "guidance plus the final descent solve the convex minimum-energy problem on every task from round 0 (J/J* = "

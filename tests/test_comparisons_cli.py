@@ -226,6 +226,17 @@ def test_report_findings_helpers(tmp_path, monkeypatch) -> None:
     line = rep._null_share(tmp_path / "a", ["even", "odd", "absent"], B)
     assert "even 0," in line and "odd 1." in line and "absent" not in line
     assert rep._null_share(tmp_path / "a", ["even"], np.eye(2)) == ""  # full column rank: nothing to say
+    # row against row: a halved target loss on every task is "lower" (Wilcoxon, 12 pairs),
+    # equal energies "identical", noise around the same values "same"
+    rng = np.random.default_rng(0)
+    base = rng.uniform(1.0, 2.0, 12)
+    for name, loss, energy in (("r0", base, base), ("r1", base / 2, base), ("r2", base / 2 * (1 + 0.01 * rng.standard_normal(12)), base)):
+        np.savez(tmp_path / "a" / "controls" / f"{name}.npz", target_loss=loss, energy=energy)
+    steps = rep._stepwise(tmp_path / "a", {"first": "r0", "+ half": "r1", "+ noise": "r2", "+ absent": "absent"})
+    assert "| + half |" in steps and "lower (p = " in steps.split("| + half |")[1].split("\n")[0]
+    assert "| identical |" in steps.split("| + half |")[1].split("\n")[0]
+    assert "same (p = " in steps.split("| + noise |")[1].split("\n")[0] and "+ absent" not in steps
+    assert rep._stepwise(tmp_path / "a", {"only": "r0"}) == ""
     # wall clock: the union of the units' run intervals, pauses left out; the most at once
     recs = {"a": {"finished": "2026-01-01T00:10:00+00:00", "seconds": 600.0},
             "b": {"finished": "2026-01-01T00:15:00+00:00", "seconds": 600.0},
@@ -405,8 +416,11 @@ def test_interrupt_after_the_first_method_leaves_it_on_disk_and_resume_continues
     out = tmp_path / "run"
     args = ["compare", "--system", "oscillator", "--methods", "pid,sedc", "--preset", "cpu", "--tasks", "3",
             "--train-size", "100", "--threads", "1", "--out", str(out)]
+    # SIGINT back to its default in the child: a runner started in the background of a shell
+    # ignores SIGINT, the child would inherit that, and Python would not raise KeyboardInterrupt
     proc = subprocess.Popen([sys.executable, "-m", "comparisons", *args, "--quiet"], cwd=tmp_path, env=_env(),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 240
     try:
         while time.time() < deadline and proc.poll() is None:

@@ -374,11 +374,17 @@ def test_ctrl_c_on_ray_cancels_the_running_task_and_keeps_what_finished(cluster,
         time.sleep(1.0)
         os.kill(os.getpid(), signal.SIGINT)
 
+    # Python's own SIGINT handler, also where the runner was started with SIGINT ignored (in
+    # the background of a shell), which Python then leaves ignored
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = threading.Thread(target=interrupt, daemon=True)
     timer.start()
-    code = cli.main(["compare", "--system", "oscillator", "--methods", "pid,sedc", "--preset", "cpu", "--tasks", "3",
-                     "--train-size", "100", "--executor", "ray", "--address", cluster.address, "--out", str(out), "--quiet"])
-    timer.join()
+    try:
+        code = cli.main(["compare", "--system", "oscillator", "--methods", "pid,sedc", "--preset", "cpu", "--tasks", "3",
+                         "--train-size", "100", "--executor", "ray", "--address", cluster.address, "--out", str(out), "--quiet"])
+    finally:
+        timer.join()
+        signal.signal(signal.SIGINT, previous)
     err = capsys.readouterr().err
     assert code == 130, err[-3000:]
     assert "--resume" in err and "Traceback" not in err
