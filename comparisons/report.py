@@ -739,12 +739,27 @@ READINGS: dict[str, tuple[str, str]] = {
         " 115); the final descent steps cut the energy 400×; GSF changes neither significantly; the toolkit's sizes "
         "(U-Net base 16, 702 k parameters against 163 k) cut the median target loss 6× and the energy to 1.9× J*."
     )),
-    "linear-check": ("23dd1154e508", (
-        "guidance plus the final descent solve the convex minimum-energy problem on every task from round 0 (J/J* = "
-        "1.0000), so GSF cannot lower the guided energy further; what it improves is the model itself: the unguided "
-        "plans' J/J* falls 5.95 → 3.18 → 1.39 → 1.29 over the three rounds for SEDC (−47 %, −56 %, −7 % per round) and "
-        "6.57 → 2.95 → 1.47 → 1.32 for DMD's linear mode, which is the paper's claim in the form a linear system allows"
-        " (the paper: −37.7 % and −13.0 % in the first round, 4.2 % and 2.0 % later; here the third round gains least)."
+    "additions-swing39": ("e87c724e7989", (
+        "`sedc-paper` spends about the optimum's energy (1.04× J*) but misses the target (0.49, median 0.41). The "
+        "toolkit's inverse model alone changes the target loss little and spends 10.8× J*; guidance on the clean "
+        "estimate brings that to 4.8×. What makes the plans reach the target is the projection (median 0.38 → 3.7e-7):"
+        " nine controls drive eighteen states, and the angle rows of the transition (θ_{t+1} ≈ θ_t + Δt ω_t), learned"
+        " from the data, are what a diffused plan violates. The final descent steps bring the energy to 1.44× J*; "
+        "least-norm changes nothing (no control null space); GSF's scheme lowers the target loss (2.5e-7 → 2.1e-7, "
+        "p = 1e-10) at the same energy. The toolkit's sizes are worse here on both counts (median 7.2e-7 at 1.51× J*, "
+        "p < 1e-4): at this budget the paper's U-Net widths, {1, 2, 4} × 18 channels, serve the grid better than "
+        "preset cpu's base 16, so `sedc` is not the best of these configurations on swing39 (on the pendulum the "
+        "preset's sizes are the largest single gain; on kuramoto they change nothing)."
+    )),
+    "linear-check": ("e87c724e7989", (
+        "what the model learned comes first: sampled without guidance, SEDC's plans spend 5.95× J* before GSF and "
+        "2.25×, 1.58×, 1.17× after rounds 1 to 3 (−62 %, −30 %, −26 % per round); DMD's linear mode (O1 alone) goes "
+        "6.57× → 2.20× → 1.35× → 1.13×, and its controls' error against the analytic u* 1.71 → 0.85 → 0.50 → 0.31. "
+        "That is the paper's claim (GSF lowers the energy round by round; the paper: −37.7 % and −13.0 % in the first "
+        "round, 4.2 % and 2.0 % later) in the form a linear system allows, and here the third round still gains a "
+        "quarter. The guided figures, labelled as such, are 1.0000 from round 0 for both: guidance with the final "
+        "descent steps on the constraint-projected plan solves the convex minimum-energy problem by optimisation, so "
+        "they say nothing about what GSF taught the model."
     )),
     "dmd-order": ("23dd1154e508", (
         "linear and quadratic work for all three variants (medians 2e-11 and 2e-7). The cubic row fails for all three "
