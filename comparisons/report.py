@@ -751,6 +751,16 @@ READINGS: dict[str, tuple[str, str]] = {
         "preset cpu's base 16, so `sedc` is not the best of these configurations on swing39 (on the pendulum the "
         "preset's sizes are the largest single gain; on kuramoto they change nothing)."
     )),
+    "additions-burgers": ("e87c724e7989", (
+        "on ten tasks only the inverse addition changes anything significantly: the convolutional inverse model "
+        "brings the median target loss from 1.4e-2 to 6.5e-4 (p = 0.08 over 10 pairs) and raises the energy (median "
+        "0.35 → 0.54, p = 0.002; 1.9× → 2.8× J*). The means are carried by one task that every toolkit row misses "
+        "(target loss 0.12, 0.05 and 0.18 for + inverse, + guidance and `sedc`). The projection, final steps and "
+        "least-norm do not apply on burgers (the data show full actuation and no control null space, and the final "
+        "steps are off where they would find states the inverse model maps to cheap controls the plant does not "
+        "follow): their rows plan the same controls. Guidance on the clean estimate, GSF's scheme and the toolkit's "
+        "sizes (640 k parameters against the paper's 32.2 M) change neither figure significantly at this budget."
+    )),
     "linear-check": ("e87c724e7989", (
         "what the model learned comes first: sampled without guidance, SEDC's plans spend 5.95× J* before GSF and "
         "2.25×, 1.58×, 1.17× after rounds 1 to 3 (−62 %, −30 %, −26 % per round); DMD's linear mode (O1 alone) goes "
