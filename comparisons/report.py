@@ -752,9 +752,9 @@ READINGS: dict[str, tuple[str, str]] = {
         "preset's sizes are the largest single gain; on kuramoto they change nothing)."
     )),
     "additions-burgers": ("e87c724e7989", (
-        "on ten tasks only the inverse addition changes anything significantly: the convolutional inverse model "
-        "brings the median target loss from 1.4e-2 to 6.5e-4 (p = 0.08 over 10 pairs) and raises the energy (median "
-        "0.35 → 0.54, p = 0.002; 1.9× → 2.8× J*). The means are carried by one task that every toolkit row misses "
+        "on ten tasks only the inverse addition changes a figure significantly: the convolutional inverse model "
+        "raises the energy (median 0.35 → 0.54, p = 0.002; 1.9× → 2.8× J*); its median target loss falls from 1.4e-2"
+        " to 6.5e-4, which over 10 pairs is not significant (p = 0.08). The means are carried by one task that every toolkit row misses "
         "(target loss 0.12, 0.05 and 0.18 for + inverse, + guidance and `sedc`). The projection, final steps and "
         "least-norm do not apply on burgers (the data show full actuation and no control null space, and the final "
         "steps are off where they would find states the inverse model maps to cheap controls the plant does not "
