@@ -35,7 +35,7 @@ import dynamics
 
 from . import experiments
 from . import methods as registry
-from .executors import Executor, free_cpus, make_executor
+from .executors import Executor, default_threads, make_executor
 from .harness import check_out, compare, markdown_table
 from .report import SECTIONS, ReportIncomplete, report, stderr_progress
 
@@ -176,7 +176,9 @@ def _common(p: argparse.ArgumentParser, out: str, resume: str | None = None) -> 
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--threads", type=_positive_int, default=None,
                    help="torch CPU threads per process (default: 1 with preset smoke, whose tiny networks run fastest "
-                        "on one thread, or with --jobs or --units-at-once > 1; else min(4, CPUs this process may use))")
+                        "on one thread, or with --jobs or --units-at-once > 1; else the CPUs that no other process keeps "
+                        "busy at the start, 1 to 4: threads that share a core with a busy process make torch several "
+                        "times slower than one thread)")
     p.add_argument("--jobs", type=_positive_int, default=1,
                    help="worker processes that train and plan the methods side by side, with the results of "
                         "--jobs 1 (default 1; kuramoto --methods all --preset cpu on two cores: 31 min with --jobs 2, "
@@ -390,7 +392,7 @@ def set_threads(args: argparse.Namespace) -> int:
         raise ValueError(f"--jobs must be a positive integer; got {jobs}")
     n = args.threads if getattr(args, "threads", None) is not None else (
         1 if getattr(args, "preset", "cpu") == "smoke" or jobs > 1 or getattr(args, "units_at_once", 1) > 1
-        else min(4, free_cpus()))
+        else default_threads())
     if n < 1:
         raise ValueError(f"--threads must be a positive integer; got {n}")
     args.threads = n

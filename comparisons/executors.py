@@ -85,12 +85,59 @@ class Outcome:
         return self.error is None
 
 
+#: Most torch threads `default_threads` picks (more hardly pay for networks of this size).
+DEFAULT_THREAD_CAP = 4
+
+
 def free_cpus() -> int:
     """CPUs this process may run on (its affinity mask where the OS has one, else the count)."""
     try:
         return len(os.sched_getaffinity(0)) or 1
     except (AttributeError, OSError):
         return os.cpu_count() or 1
+
+
+def busy_cpus(window: float = 0.25) -> float | None:
+    """CPUs other processes keep busy right now: (1 − idle share) × CPU count over ``window``
+    seconds of the kernel's counters (``/proc/stat``: user, nice, system, irq, softirq and steal
+    time against idle and iowait; this process sleeps meanwhile, so its own use is not counted).
+    None where the counters are not there (not Linux)."""
+
+    def sample() -> tuple[int, int] | None:
+        try:
+            with open("/proc/stat") as f:
+                fields = [int(v) for v in f.readline().split()[1:]]
+        except (OSError, ValueError):
+            return None
+        if len(fields) < 5:
+            return None
+        idle = fields[3] + fields[4]
+        return sum(fields[:8]) - idle, sum(fields[:8])
+
+    a = sample()
+    if a is None:
+        return None
+    time.sleep(window)
+    b = sample()
+    if b is None or b[1] <= a[1]:
+        return None
+    return (b[0] - a[0]) / (b[1] - a[1]) * (os.cpu_count() or 1)
+
+
+def default_threads(cap: int = DEFAULT_THREAD_CAP) -> int:
+    """Torch threads of a process that runs one training or planning task at a time: the CPUs
+    this process may use (`free_cpus`) less those other processes keep busy now (`busy_cpus`,
+    rounded to the nearest whole CPU), at least 1 and at most ``cap``.
+
+    Why: a torch thread that shares its core with another busy process makes every parallel
+    region wait for it, and its siblings spin meanwhile, so a thread count above the idle CPUs
+    runs several times slower than one thread; on idle CPUs more threads help the larger
+    networks (burgers). Where the load cannot be read the count is 1, the choice that never
+    falls into that trap."""
+    busy = busy_cpus()
+    if busy is None:
+        return 1
+    return max(1, min(int(cap), free_cpus() - int(busy + 0.5)))
 
 
 def node_name() -> str:

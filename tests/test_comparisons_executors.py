@@ -394,3 +394,38 @@ def test_ctrl_c_on_ray_cancels_the_running_task_and_keeps_what_finished(cluster,
     while _titled("ray::oscillator seed 0: sedc") and time.time() < deadline:
         time.sleep(0.2)
     assert not _titled("ray::oscillator seed 0: sedc")
+
+
+def test_default_threads_leave_out_the_cpus_other_processes_keep_busy(monkeypatch) -> None:
+    """`executors.default_threads`: the CPUs this process may use less the busy ones (rounded),
+    within [1, cap]; 1 where the load cannot be read. `busy_cpus` reads a share of the CPUs."""
+    monkeypatch.setattr(executors, "free_cpus", lambda: 8)
+    for busy, want in ((0.0, 4), (3.4, 4), (4.6, 3), (6.5, 1), (7.9, 1), (12.0, 1), (None, 1)):
+        monkeypatch.setattr(executors, "busy_cpus", lambda window=0.25, b=busy: b)
+        assert executors.default_threads() == want, busy
+    monkeypatch.setattr(executors, "busy_cpus", lambda window=0.25: 0.2)
+    assert executors.default_threads(cap=16) == 8
+    monkeypatch.undo()
+    measured = executors.busy_cpus(0.05)
+    if Path("/proc/stat").exists():
+        assert measured is not None and 0.0 <= measured <= (os.cpu_count() or 1) + 1e-9
+    else:
+        assert measured is None
+
+
+def test_command_line_threads_default_to_the_load_aware_count(monkeypatch) -> None:
+    """Without ``--threads``: `default_threads` at preset cpu with one process, 1 with preset
+    smoke or several processes; a given ``--threads`` is kept."""
+    import argparse
+
+    import torch
+
+    before = torch.get_num_threads()
+    monkeypatch.setattr(cli, "default_threads", lambda: 3)
+    try:
+        for preset, jobs, units, given, want in (("cpu", 1, 1, None, 3), ("smoke", 1, 1, None, 1), ("cpu", 2, 1, None, 1),
+                                                  ("cpu", 1, 2, None, 1), ("cpu", 1, 1, 2, 2)):
+            args = argparse.Namespace(preset=preset, jobs=jobs, units_at_once=units, threads=given)
+            assert cli.set_threads(args) == want and args.threads == want and torch.get_num_threads() == want
+    finally:
+        torch.set_num_threads(before)

@@ -1,0 +1,299 @@
+"""Where SEDC's time goes, and this code against another revision on the same data and tasks.
+
+Two parts, on each system named (default kuramoto, pendulum and burgers):
+
+* **profile** (always): one `sedc` training at preset cpu (``--budget`` may shorten it) and
+  one open-loop and one closed-loop planning call on the tasks, in this process, with the time
+  split into what the code spends it on: denoiser forward, inverse model, backward passes,
+  optimiser steps (Adam and the gradient clip), validation, data batching, guidance gradients,
+  consistency projection, the simulator (GSF's rollouts, closed-loop steps), and the rest
+  (Python and every operation outside those). Each row is *exclusive* time: a guidance step's
+  row does not hold the denoiser calls inside it. Rows are summed per phase (initial training,
+  inverse-model steps, GSF, planning).
+* **against** (``--against REV``): the same training and planning, timed in fresh processes
+  for this working tree and for revision REV (checked out into a temporary git worktree), on
+  the same training trajectories and tasks (simulated once here and handed to both), with one
+  torch thread each (``--threads``). Prints both times, their ratio, and both accuracies (mean
+  target loss ± standard error and energy over the tasks, open and closed loop), each
+  re-simulated here by this tree's `dynamics.evaluate`.
+
+    python bench/speed.py kuramoto --budget train_steps=200 --budget gsf_rounds=1   # profile only
+    python bench/speed.py kuramoto pendulum burgers --against 2e9ddbb             # the speed issue's table
+    python bench/speed.py kuramoto --against HEAD~3 --no-profile
+
+Both trees are timed one after the other, never side by side, so they see the same machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+ROOT = Path(__file__).resolve().parents[1]
+# This file sits beside a benchmark named like a package: import the project from its root.
+sys.path[:] = [str(ROOT)] + [p for p in sys.path if os.path.abspath(p or ".") != os.path.dirname(os.path.abspath(__file__))]
+
+import numpy as np  # noqa: E402
+
+SYSTEMS = ("kuramoto", "pendulum", "burgers")
+
+#: The child of ``--against``: run in a tree's root, it imports that tree's `dynamics` and
+#: `sedc`, trains ``sedc`` on the trajectories of ``data.npz``, plans the tasks open and closed
+#: loop and writes the controls and seconds. Only names both old and new trees have are used.
+CHILD = r'''
+import json, sys, time
+import numpy as np, torch
+torch.set_num_threads(int(sys.argv[4]))
+import dynamics, sedc
+system_name, folder, budget = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+d = np.load(folder + "/data.npz")
+system = dynamics.make(system_name)
+data = dynamics.Trajectories(d["y"], d["u"])
+t0 = time.perf_counter()
+model = sedc.from_name("sedc", system, preset="cpu", seed=int(d["seed"]), quiet=True, **budget).fit(data)
+train_s = time.perf_counter() - t0
+out = {"train_seconds": train_s}
+arrays = {}
+for execution in ("open-loop", "closed-loop"):
+    t0 = time.perf_counter()
+    plan = model.plan(d["y0"], d["yf"], execution=execution)
+    out[execution] = time.perf_counter() - t0
+    arrays[execution] = np.asarray(plan.u)
+np.savez(folder + "/controls.npz", **arrays)
+json.dump(out, open(folder + "/times.json", "w"))
+'''
+
+
+# ---------------------------------------------------------------------------------- profile
+class Timers:
+    """Exclusive wall time per label: a stack of open labels; time spent in a nested label is
+    taken off its parent's (so the rows add up to the wall clock of the outermost call)."""
+
+    def __init__(self) -> None:
+        self.exclusive: dict[tuple[str, str], float] = defaultdict(float)
+        self.calls: dict[tuple[str, str], int] = defaultdict(int)
+        self.stack: list[list[Any]] = []  # [label, start, time in children]
+        self.phase = "fit, outside the phases below"
+
+    @contextmanager
+    def section(self, label: str) -> Iterator[None]:
+        frame = [label, time.perf_counter(), 0.0]
+        self.stack.append(frame)
+        try:
+            yield
+        finally:
+            self.stack.pop()
+            total = time.perf_counter() - frame[1]
+            self.exclusive[(self.phase, label)] += total - frame[2]
+            self.calls[(self.phase, label)] += 1
+            if self.stack:
+                self.stack[-1][2] += total
+
+    def wrap(self, fn: Callable[..., Any], label: str) -> Callable[..., Any]:
+        def wrapped(*args: Any, **kwargs: Any) -> Any:
+            with self.section(label):
+                return fn(*args, **kwargs)
+        wrapped.__wrapped__ = fn  # type: ignore[attr-defined]
+        return wrapped
+
+
+@contextmanager
+def _patched(patches: list[tuple[Any, str, Callable[[Callable[..., Any]], Callable[..., Any]]]]) -> Iterator[None]:
+    """Replace ``owner.name`` by ``make(old)`` for each patch; restore them all on exit."""
+    saved = []
+    try:
+        for owner, name, make in patches:
+            old = getattr(owner, name)
+            saved.append((owner, name, old))
+            setattr(owner, name, make(old))
+        yield
+    finally:
+        for owner, name, old in reversed(saved):
+            setattr(owner, name, old)
+
+
+def profile(system_name: str, train_size: int, tasks: int, seed: int, budget: dict[str, Any]) -> None:
+    """Train and plan `sedc` once with `Timers` around the parts of the module docstring;
+    print the exclusive seconds per phase and part."""
+    import torch
+
+    import dynamics
+    import sedc
+    import sedc.consistency as consistency_mod
+    import sedc.gsf as gsf_mod
+    import sedc.guidance as guidance_mod
+    import sedc.model as model_mod
+    import sedc.training as training_mod
+
+    system = dynamics.make(system_name)
+    data = system.dataset(train_size, seed=seed)
+    y0, yf = system.tasks(tasks, seed=seed)
+    model = sedc.from_name("sedc", system, preset="cpu", seed=seed, quiet=True, **budget)
+    tm = Timers()
+
+    def phase(name: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+        def make(fn: Callable[..., Any]) -> Callable[..., Any]:
+            def wrapped(*args: Any, **kwargs: Any) -> Any:
+                outer, tm.phase = tm.phase, name
+                try:
+                    with tm.section("other (Python, unlisted operations)"):
+                        return fn(*args, **kwargs)
+                finally:
+                    tm.phase = outer
+            return wrapped
+        return make
+
+    def part(label: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+        return lambda fn: tm.wrap(fn, label)
+
+    patches: list[tuple[Any, str, Callable[[Callable[..., Any]], Callable[..., Any]]]] = [
+        (model_mod, "optimise", phase("initial training")),
+        (model_mod, "train_inverse", phase("inverse-model steps")),
+        (model_mod, "run_gsf", phase("GSF")),
+        (model_mod, "validation_loss", part("validation")),
+        (training_mod, "validation_loss", part("validation")),
+        (gsf_mod, "optimise", part("GSF fine-tuning (outside the rows below)")),
+        (model.denoiser, "forward", part("denoiser forward")),
+        (model, "batch", part("data batching")),
+        (model, "draw", part("data batching")),
+        (model, "simulate", part("simulator")),
+        (system, "simulate", part("simulator")),
+        (system, "step", part("simulator")),
+        (torch.Tensor, "backward", part("backward")),
+        (torch.autograd, "grad", part("guidance gradients (backward)")),
+        (torch.optim.Adam, "step", part("optimiser step")),
+        (torch.nn.utils, "clip_grad_norm_", part("optimiser step")),
+        (guidance_mod.AcceleratedDescent, "minimize", part("guidance steps (outside the rows above)")),
+        (consistency_mod.TransitionConstraints, "project", part("consistency projection")),
+    ]
+    if model.inverse is not None:
+        patches.append((model.inverse, "forward", part("inverse model")))
+        patches.append((model.inverse, "teacher_forced", part("inverse model")))
+    with _patched(patches):
+        t0 = time.perf_counter()
+        model.fit(data)
+        train_wall = time.perf_counter() - t0
+        plan_wall = {}
+        for execution in ("open-loop", "closed-loop"):
+            tm.phase = f"planning {execution}"
+            t0 = time.perf_counter()
+            with tm.section("other (Python, unlisted operations)"):
+                model.plan(y0, yf, execution=execution)
+            plan_wall[execution] = time.perf_counter() - t0
+    print(f"\n{system_name}: profile of one sedc training ({train_size} trajectories, preset cpu {budget or ''}) "
+          f"and planning of {tasks} tasks; torch threads {torch.get_num_threads()}")
+    print(f"  training {train_wall:.1f} s; planning open loop {plan_wall['open-loop']:.1f} s, "
+          f"closed loop {plan_wall['closed-loop']:.1f} s")
+    phases = sorted({p for p, _ in tm.exclusive}, key=lambda p: list(dict.fromkeys(k[0] for k in tm.exclusive)).index(p))
+    for ph in phases:
+        rows = sorted(((lab, s) for (p, lab), s in tm.exclusive.items() if p == ph), key=lambda r: -r[1])
+        total = sum(s for _, s in rows)
+        print(f"  {ph}: {total:.1f} s")
+        for lab, s in rows:
+            print(f"    {lab:48s} {s:8.2f} s  {100 * s / max(total, 1e-12):5.1f} %  ({tm.calls[(ph, lab)]} calls)")
+
+
+# ---------------------------------------------------------------------------------- against
+def _worktree(rev: str, where: str) -> str:
+    path = os.path.join(where, "tree")
+    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "--quiet", path, rev], check=True)
+    return path
+
+
+def _timed_child(tree: str, system_name: str, folder: str, budget: dict[str, Any], threads: int) -> dict[str, Any]:
+    script = os.path.join(folder, "child.py")
+    Path(script).write_text(CHILD)
+    env = {**os.environ, "PYTHONPATH": tree, "OMP_NUM_THREADS": str(threads)}
+    subprocess.run([sys.executable, script, system_name, folder, json.dumps(budget), str(threads)], cwd=tree, env=env,
+                   check=True)
+    times = json.loads(Path(folder, "times.json").read_text())
+    controls = np.load(os.path.join(folder, "controls.npz"))
+    return {"times": times, "controls": {k: controls[k] for k in controls.files}}
+
+
+def _fmt(x: np.ndarray) -> str:
+    se = float(np.std(x, ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
+    return f"{np.mean(x):.3e} ± {se:.1e}"
+
+
+def against(system_name: str, rev: str, train_size: int, tasks: int, seed: int, budget: dict[str, Any],
+            threads: int) -> None:
+    """Time this tree and ``rev`` on the same data and tasks; print times, ratios and accuracies."""
+    import dynamics
+    from dynamics.metrics import evaluate
+
+    system = dynamics.make(system_name)
+    data = system.dataset(train_size, seed=seed)
+    y0, yf = system.tasks(tasks, seed=seed)
+    label = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev], check=True, capture_output=True,
+                           text=True).stdout.strip()
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = _worktree(rev, tmp)
+        try:
+            results = {}
+            for name, where in (("this tree", str(ROOT)), (label, tree)):
+                folder = os.path.join(tmp, name.replace(" ", "_"))
+                os.makedirs(folder)
+                np.savez(os.path.join(folder, "data.npz"), y=data.y, u=data.u, y0=y0, yf=yf, seed=seed)
+                results[name] = _timed_child(where, system_name, folder, budget, threads)
+        finally:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", tree], check=False)
+    print(f"\n{system_name}: this tree against {label}; sedc, preset cpu {budget or ''}, {train_size} trajectories, "
+          f"{tasks} tasks, {threads} thread(s)")
+    a, b = results["this tree"], results[label]
+    print(f"  training: {a['times']['train_seconds']:.1f} s against {b['times']['train_seconds']:.1f} s "
+          f"({b['times']['train_seconds'] / a['times']['train_seconds']:.2f}x faster)")
+    for execution in ("open-loop", "closed-loop"):
+        print(f"  planning {execution}: {a['times'][execution]:.1f} s against {b['times'][execution]:.1f} s "
+              f"({b['times'][execution] / a['times'][execution]:.2f}x faster)")
+        for name, r in results.items():
+            ev = evaluate(system, y0, yf, r["controls"][execution])
+            print(f"    {name:10s} target loss {_fmt(ev['target_loss'])}, energy {_fmt(ev['energy'])}")
+
+
+def _budget_item(text: str) -> tuple[str, Any]:
+    key, _, value = text.partition("=")
+    if not key or not value:
+        raise argparse.ArgumentTypeError(f"--budget expects FIELD=VALUE; got {text!r}")
+    for cast in (int, float):
+        try:
+            return key, cast(value)
+        except ValueError:
+            pass
+    return key, {"true": True, "false": False}.get(value.lower(), value)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("systems", nargs="*", default=list(SYSTEMS), choices=SYSTEMS)
+    p.add_argument("--against", default=None, metavar="REV", help="git revision to time this tree against")
+    p.add_argument("--no-profile", action="store_true", help="skip the profile")
+    p.add_argument("--train-size", type=int, default=2000)
+    p.add_argument("--tasks", type=int, default=50)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1, help="torch threads of every run (default 1)")
+    p.add_argument("--budget", type=_budget_item, action="append", default=[], metavar="FIELD=VALUE",
+                   help="SEDCConfig field for both trees (e.g. --budget train_steps=500); repeatable")
+    args = p.parse_args(argv)
+    budget = dict(args.budget)
+    import torch
+
+    torch.set_num_threads(args.threads)
+    for system_name in args.systems:
+        if not args.no_profile:
+            profile(system_name, args.train_size, args.tasks, args.seed, budget)
+        if args.against:
+            against(system_name, args.against, args.train_size, args.tasks, args.seed, budget, args.threads)
+
+
+if __name__ == "__main__":
+    main()
