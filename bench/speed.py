@@ -44,6 +44,8 @@ sys.path[:] = [str(ROOT)] + [p for p in sys.path if os.path.abspath(p or ".") !=
 
 import numpy as np  # noqa: E402
 
+from comparisons.cli import _budget_item as budget_item  # noqa: E402  the command line's FIELD=VALUE parser
+
 SYSTEMS = ("kuramoto", "pendulum", "burgers")
 
 #: The child of ``--against``: run in a tree's root, it imports that tree's `dynamics` and
@@ -260,18 +262,6 @@ def against(system_name: str, rev: str, train_size: int, tasks: int, seed: int, 
             print(f"    {name:10s} target loss {_fmt(ev['target_loss'])}, energy {_fmt(ev['energy'])}")
 
 
-def _budget_item(text: str) -> tuple[str, Any]:
-    key, _, value = text.partition("=")
-    if not key or not value:
-        raise argparse.ArgumentTypeError(f"--budget expects FIELD=VALUE; got {text!r}")
-    for cast in (int, float):
-        try:
-            return key, cast(value)
-        except ValueError:
-            pass
-    return key, {"true": True, "false": False}.get(value.lower(), value)
-
-
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("systems", nargs="*", default=list(SYSTEMS), choices=SYSTEMS)
@@ -281,7 +271,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--tasks", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads of every run (default 1)")
-    p.add_argument("--budget", type=_budget_item, action="append", default=[], metavar="FIELD=VALUE",
+    p.add_argument("--budget", type=budget_item, action="append", default=[], metavar="FIELD=VALUE",
                    help="SEDCConfig field for both trees (e.g. --budget train_steps=500); repeatable")
     args = p.parse_args(argv)
     budget = dict(args.budget)

@@ -1,0 +1,121 @@
+"""One SEDC training step on CPU: what the candidate speed-ups of the speed issue buy.
+
+On one system's `sedc` model at preset cpu (its real parameters and real training losses), one
+torch thread unless ``--threads``:
+
+* Adam's three forms (per-tensor loop, the default on CPU; ``foreach``; ``fused``): ms per
+  ``step()`` on fixed gradients, and the largest weight difference from the loop after the
+  same steps;
+* the gradient-norm clip, per-tensor against ``foreach``: ms per call;
+* the denoiser's forward and backward pass with mkldnn convolutions on and off: ms;
+* a whole training step (`sedc.training.optimise`) per batch size: ms per step and per
+  trajectory;
+* with ``--compile``: the denoiser under ``torch.compile`` (compile seconds, then ms per
+  forward and backward pass against eager).
+
+    python bench/train_step.py kuramoto
+    python bench/train_step.py burgers --batches 64,256 --compile
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+ROOT = Path(__file__).resolve().parents[1]
+# This file sits beside a benchmark named like a package: import the project from its root.
+sys.path[:] = [str(ROOT)] + [p for p in sys.path if os.path.abspath(p or ".") != os.path.dirname(os.path.abspath(__file__))]
+
+import torch  # noqa: E402
+
+import dynamics  # noqa: E402
+import sedc  # noqa: E402
+from sedc.training import optimise  # noqa: E402
+
+
+def _ms(fn: Callable[[], object], repeat: int, warm: int = 3) -> float:
+    for _ in range(warm):
+        fn()
+    t0 = time.perf_counter()
+    for _ in range(repeat):
+        fn()
+    return (time.perf_counter() - t0) / repeat * 1e3
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("system", nargs="?", default="kuramoto")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--repeat", type=int, default=20, help="timed repetitions of each measurement (default 20)")
+    p.add_argument("--batches", default="32,64,128,256,512", help="batch sizes of the whole-step timing")
+    p.add_argument("--compile", action="store_true", help="also time torch.compile (minutes of compilation)")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    system = dynamics.make(args.system)
+    model = sedc.from_name("sedc", system, preset="cpu", seed=0, quiet=True)
+    data = system.dataset(2000, seed=0)
+    train, _ = model._split(data)
+    model._fit_stats(train)
+    params = model.parameters()
+    print(f"{args.system}: sedc at preset cpu, {model.num_parameters()['total']:,} parameters in {len(params)} tensors, "
+          f"{args.threads} thread(s)")
+
+    grads = [torch.randn_like(q) for q in params]
+    weights = {}
+    for form, kw in (("per-tensor loop", {"foreach": False}), ("foreach", {"foreach": True}), ("fused", {"fused": True})):
+        ws = [q.detach().clone().requires_grad_(True) for q in params]
+        for w, g in zip(ws, grads):
+            w.grad = g.clone()
+        opt = torch.optim.Adam(ws, lr=1e-3, **kw)
+        ms = _ms(opt.step, args.repeat)
+        weights[form] = [w.detach() for w in ws]
+        diff = max(float((a - b).abs().max()) for a, b in zip(weights["per-tensor loop"], weights[form]))
+        print(f"  Adam {form:16s} {ms:7.2f} ms per step; largest weight difference from the loop {diff:.1e}")
+    for q, g in zip(params, grads):
+        q.grad = g.clone()
+    for foreach in (False, True):
+        ms = _ms(lambda: torch.nn.utils.clip_grad_norm_(params, 1.0, foreach=foreach), args.repeat)
+        print(f"  gradient clip, foreach={foreach!s:5s} {ms:7.2f} ms per call")
+
+    B = model.config.batch_size
+    x = torch.randn(B, model.T + 1, model.channels)
+    k = torch.randint(0, model.schedule.K, (B,))
+    cond = torch.randn(B, 2 * model.N)
+
+    def pass_of(net: Callable[..., torch.Tensor]) -> Callable[[], None]:
+        return lambda: net(x, k, cond).square().mean().backward()
+
+    for flag in (True, False):
+        torch.backends.mkldnn.enabled = flag
+        print(f"  denoiser forward + backward, batch {B}, mkldnn {'on ' if flag else 'off'}: "
+              f"{_ms(pass_of(model.denoiser), args.repeat):7.1f} ms")
+    torch.backends.mkldnn.enabled = True
+
+    gen = torch.Generator().manual_seed(0)
+    for b in (int(v) for v in args.batches.split(",") if v):
+        def pick(g: torch.Generator, b: int = b) -> tuple[torch.Tensor, torch.Tensor]:
+            return model.batch(train, torch.randint(0, len(train), (b,), generator=g).numpy())
+
+        optimise(model, pick, 3, 1e-3, gen, "warm-up")
+        t0 = time.perf_counter()
+        optimise(model, pick, args.repeat, 1e-3, gen, "timed")
+        ms = (time.perf_counter() - t0) / args.repeat * 1e3
+        print(f"  training step, batch {b:4d}: {ms:7.1f} ms ({ms / b:.2f} ms per trajectory)")
+
+    if args.compile:
+        eager = _ms(pass_of(model.denoiser), args.repeat)
+        t0 = time.perf_counter()
+        compiled = torch.compile(model.denoiser, dynamic=False)
+        pass_of(compiled)()
+        seconds = time.perf_counter() - t0
+        ms = _ms(pass_of(compiled), args.repeat)
+        print(f"  torch.compile: {seconds:.0f} s to compile; {ms:.1f} ms against eager {eager:.1f} ms "
+              f"({eager / ms:.2f}x)")
+
+
+if __name__ == "__main__":
+    main()
