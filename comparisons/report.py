@@ -747,9 +747,10 @@ READINGS: dict[str, tuple[str, str]] = {
         " from the data, are what a diffused plan violates. The final descent steps bring the energy to 1.44× J*; "
         "least-norm changes nothing (no control null space); GSF's scheme lowers the target loss (2.5e-7 → 2.1e-7, "
         "p = 1e-10) at the same energy. The toolkit's sizes are worse here on both counts (median 7.2e-7 at 1.51× J*, "
-        "p < 1e-4): at this budget the paper's U-Net widths, {1, 2, 4} × 18 channels, serve the grid better than "
-        "preset cpu's base 16, so `sedc` is not the best of these configurations on swing39 (on the pendulum the "
-        "preset's sizes are the largest single gain; on kuramoto they change nothing)."
+        "p < 1e-4), so `sedc` is not the best of these configurations on swing39 (on the pendulum the preset's sizes "
+        "are the largest single gain; on kuramoto they change nothing). The widths are not the cause (the paper's "
+        "base here is D = 18 against the preset's 16): the README's Benchmarks section gives the runs that change "
+        "one of the preset's fields at a time, and the preset's learning rate 2e-3 is what costs the target loss."
     )),
     "additions-burgers": ("e87c724e7989", (
         "on ten tasks only the inverse addition changes a figure significantly: the convolutional inverse model "
