@@ -34,7 +34,7 @@ Example, a pendulum with a saturating actuator ``u_max tanh(u / u_max)``::
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any
 
 import casadi as ca
 import numpy as np

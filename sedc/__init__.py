@@ -28,7 +28,7 @@ from .config import PRESETS, SEDCConfig, field_names, make_config
 from .denoiser import DMDDenoiser, SingleDenoiser, dmd_width
 from .diffphycon import DiffPhyCon, DiffPhyConConfig, prior_weight_schedule
 from .diffusion import Schedule, p_sample_loop
-from .guidance import AcceleratedDescent
+from .guidance import AcceleratedDescent, LimitedMemoryBFGS
 from .inverse import FieldInverseDynamics, InverseDynamics, field_features, pair_features, transition_features
 from .methods import (ADDITIONS, METHODS, PAPER_GUIDANCE_SCALES, PEERS, count_parameters, from_name, is_name,
                       match_parameters, names, paper_guidance_scale, paper_overrides)
@@ -38,7 +38,7 @@ from .unet import TemporalUNet
 
 __all__ = [
     "ADDITIONS", "AcceleratedDescent", "ActuationStructure", "DMDDenoiser", "DiffPhyCon", "DiffPhyConConfig",
-    "FieldInverseDynamics", "InverseDynamics", "METHODS", "PAPER_GUIDANCE_SCALES", "PEERS", "PRESETS", "RDM",
+    "FieldInverseDynamics", "InverseDynamics", "LimitedMemoryBFGS", "METHODS", "PAPER_GUIDANCE_SCALES", "PEERS", "PRESETS", "RDM",
     "RDMConfig", "SEDC", "SEDCConfig", "Schedule", "SingleDenoiser", "TemporalUNet", "count_parameters", "dmd_width",
     "field_features", "field_names", "from_name", "is_name", "make_config", "match_parameters", "names",
     "p_sample_loop", "pair_features", "paper_guidance_scale", "paper_overrides", "prior_weight_schedule",

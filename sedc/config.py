@@ -48,6 +48,10 @@ INVERSE_MODELS = ("auto", "ar-mlp", "features", "field-conv")
 #: (the seed paper's guided mean); 'x0-fista' takes accelerated gradient steps on the clean
 #: estimate x̂0 before the posterior (`sedc.guidance.AcceleratedDescent`).
 GUIDANCES = ("paper", "x0-fista")
+#: Optimisers of the final guidance steps (``guidance_final_method``): 'fista' (the accelerated
+#: descent of the earlier steps, `sedc.guidance.AcceleratedDescent`) or 'lbfgs' (per-sample
+#: L-BFGS on the same feasible set, `sedc.guidance.LimitedMemoryBFGS`).
+FINAL_METHODS = ("fista", "lbfgs")
 #: Learning-rate schedules of the initial training: 'cosine' (to 5 % of the rate) or 'step'
 #: (×0.1 at half the steps: the paper's "step decay ×0.1"; it does not say when).
 LR_SCHEDULES = ("cosine", "step")
@@ -118,7 +122,13 @@ class SEDCConfig:
     guidance_steps: int = 2
     """'x0-fista': accelerated gradient steps on the clean estimate per diffusion step (`sedc.guidance`); unused by 'paper' (one mean shift per step)."""
     guidance_final_steps: int = 0
-    """'x0-fista': gradient steps at the last diffusion step k = 0, where no later denoising pulls the plan back; 0 means guidance_steps (no final steps). Used where the plan stays dynamically feasible while they move it (`SEDC.final_guidance_steps`)."""
+    """'x0-fista': descent steps (L-BFGS: most iterations) at the last diffusion step k = 0, where no later denoising pulls the plan back; 0 means guidance_steps (no final steps). Used where the plan stays dynamically feasible while they move it (`SEDC.final_guidance_steps`)."""
+    guidance_final_method: str = "fista"
+    """'x0-fista' with final steps: their optimiser, one of `FINAL_METHODS` (guidance_final_steps counts its iterations)."""
+    guidance_final_only: bool = False
+    """'x0-fista' with final steps: sample the denoising steps k > 0 unguided and minimise the energy only at k = 0 (where final steps do not apply, every step stays guided)."""
+    sampling_steps: int = 0
+    """Diffusion steps the sampler runs (planning and GSF): 0 all K, else that many of them, evenly spaced (`sedc.Schedule.respaced`); RDM's replanning keeps all K."""
     consistency: bool = True
     """Project every clean estimate of a state plan onto the transition constraints learned from the data for the directions the controls cannot move (`sedc.consistency`); applies on a system that the data show not to be fully actuated."""
     least_norm: bool = True
@@ -164,7 +174,8 @@ class SEDCConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive int; got {v!r}")
-        for name in ("train_steps", "inverse_steps", "gsf_rounds", "gsf_max_steps", "guidance_final_steps", "time_embedding"):
+        for name in ("train_steps", "inverse_steps", "gsf_rounds", "gsf_max_steps", "guidance_final_steps", "time_embedding",
+                     "sampling_steps"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"{name} must be a non-negative int; got {v!r}")
@@ -183,7 +194,7 @@ class SEDCConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0; got {v!r}")
-        for name in ("dsd", "dmd", "linear_only", "consistency", "least_norm", "quiet"):
+        for name in ("dsd", "dmd", "linear_only", "consistency", "least_norm", "quiet", "guidance_final_only"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be True or False; got {getattr(self, name)!r}")
         if not 0.0 < self.validation_fraction < 1.0:
@@ -192,8 +203,12 @@ class SEDCConfig:
             raise ValueError(f"gsf_new_fraction must lie in [0, 1]; got {self.gsf_new_fraction!r}")
         if not 0.0 < self.gsf_filter_quantile <= 1.0:
             raise ValueError(f"gsf_filter_quantile must lie in (0, 1]; got {self.gsf_filter_quantile!r}")
+        if self.sampling_steps == 1 or self.sampling_steps > self.diffusion_steps:
+            raise ValueError(f"sampling_steps must be 0 (all) or lie in [2, diffusion_steps = {self.diffusion_steps}]; "
+                             f"got {self.sampling_steps!r}")
         check_execution(self.execution)
         for name, allowed in (("inverse_model", INVERSE_MODELS), ("guidance", GUIDANCES), ("lr_schedule", LR_SCHEDULES),
+                              ("guidance_final_method", FINAL_METHODS),
                               ("gsf_validation", GSF_VALIDATIONS), ("gsf_filter", GSF_FILTERS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}; got {getattr(self, name)!r}")
@@ -257,7 +272,8 @@ def _check_fields(overrides: dict[str, Any]) -> None:
 PLANNING_FIELDS = ("execution", "guidance_scale", "plan_batch", "quiet")
 #: Fields that change how plans are sampled, and so what GSF learns, but not the initial
 #: training (round 0): models that differ only here share their round-0 weights.
-SAMPLING_FIELDS = ("guidance", "guidance_steps", "guidance_final_steps", "consistency", "least_norm")
+SAMPLING_FIELDS = ("guidance", "guidance_steps", "guidance_final_steps", "guidance_final_method", "guidance_final_only",
+                   "sampling_steps", "consistency", "least_norm")
 #: GSF's own fields (round 0 does not read them).
 GSF_FIELDS = tuple(f for f in field_names() if f.startswith("gsf_"))
 
@@ -282,7 +298,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     "cpu": dict(
         unet_base=16, diffusion_steps=50, inverse_hidden=256, inverse_layers=3, train_steps=2500,
         inverse_steps=3000, inverse_batch=2048, batch_size=64, learning_rate=2e-3, guidance_scale=1.0,
-        guidance_steps=4, guidance_final_steps=128, gsf_rounds=3, gsf_samples=300, gsf_guidance_scale=1.0, gsf_max_steps=400,
+        guidance_steps=4, guidance_final_steps=128, guidance_final_method="lbfgs", guidance_final_only=True, gsf_rounds=3,
+        gsf_samples=300, gsf_guidance_scale=1.0, gsf_max_steps=400,
         gsf_eval_every=100, gsf_patience=2, gsf_learning_rate=1e-4,
     ),
     "paper": dict(

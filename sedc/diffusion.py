@@ -28,7 +28,7 @@ from typing import Callable
 import torch
 from tqdm.auto import tqdm
 
-from .guidance import AcceleratedDescent, mean_shift
+from .guidance import AcceleratedDescent, LimitedMemoryBFGS, mean_shift
 
 Denoise = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 Condition = Callable[[torch.Tensor], torch.Tensor]
@@ -46,6 +46,8 @@ class Schedule:
     alphas: torch.Tensor
     alphas_cumprod: torch.Tensor
     alphas_cumprod_prev: torch.Tensor
+    steps: torch.Tensor | None = None
+    """The denoiser's step index of each entry (a `respaced` schedule); None: entry k is step k."""
 
     @classmethod
     def cosine(cls, K: int, s: float = 0.008, device: str | torch.device = "cpu") -> "Schedule":
@@ -59,6 +61,30 @@ class Schedule:
         prev = torch.cat([torch.ones(1, dtype=torch.float64), ac[:-1]])
         cast = lambda t: t.to(device=device, dtype=torch.float32)  # noqa: E731
         return cls(cast(betas), cast(alphas), cast(ac), cast(prev))
+
+    def respaced(self, count: int) -> "Schedule":
+        """The schedule on ``count`` of the K steps, evenly spaced and keeping the first and the
+        last, k_i = round(i (K − 1) / (count − 1)) (Nichol & Dhariwal 2021's respacing): the same
+        ᾱ at the kept steps, ᾱ'_i = ᾱ_{k_i}, and the betas that chain them,
+        β'_i = 1 − ᾱ'_i / ᾱ'_{i−1} (ᾱ'_{−1} = 1); ``steps`` holds k_i for the denoiser. A
+        DDPM trained on all K steps samples on the kept ones (eqs. (3), (4) and (6) with the
+        primed quantities) in count/K of the denoiser calls. ``count`` ≥ K: this schedule."""
+        K = self.K
+        if isinstance(count, bool) or not isinstance(count, int) or count < 2:
+            raise ValueError(f"respaced needs an int count >= 2; got {count!r}")
+        if count >= K:
+            return self
+        idx = torch.unique(torch.round(torch.linspace(0, K - 1, count, dtype=torch.float64)).long())
+        ac = self.alphas_cumprod.double().cpu()[idx]
+        prev = torch.cat([torch.ones(1, dtype=torch.float64), ac[:-1]])
+        betas = 1 - ac / prev
+        dev = self.betas.device
+        cast = lambda t: t.to(device=dev, dtype=torch.float32)  # noqa: E731
+        return Schedule(cast(betas), cast(1 - betas), cast(ac), cast(prev), idx.to(dev))
+
+    def network_step(self, k: int) -> int:
+        """The denoiser's step index of entry ``k``."""
+        return k if self.steps is None else int(self.steps[k])
 
     @property
     def K(self) -> int:
@@ -100,6 +126,8 @@ def p_sample_loop(
     init: torch.Tensor | None = None,
     start_step: int | None = None,
     project: Condition | None = None,
+    final_method: str = "fista",
+    final_only: bool = False,
 ) -> torch.Tensor:
     """Reverse process from x^K ~ N(0, I) to x^0, with inpainting and energy guidance.
 
@@ -108,6 +136,8 @@ def p_sample_loop(
     denoise : (x^k (B, L, D), k (B,)) -> x̂0 (B, L, D)
         The x0-predicting network, already bound to its condition.
     schedule : Schedule
+        The steps to run; a `Schedule.respaced` one runs its kept steps, the denoiser seeing
+        their original indices.
     shape : (B, L, D)
     generator : torch.Generator
         Source of every noise draw (same generator state, same samples).
@@ -150,9 +180,16 @@ def p_sample_loop(
         x = schedule.q_sample(init, torch.full((shape[0],), top - 1, dtype=torch.long, device=device), x)
     x = condition(x)  # inpainted
     clean = condition if project is None else (lambda z: project(condition(z)))
+    if final_method not in ("fista", "lbfgs"):
+        raise ValueError(f"final_method must be 'fista' or 'lbfgs'; got {final_method!r}")
     descent = AcceleratedDescent(cost, guidance_scale, clean) if guided and guidance == "x0-fista" else None
+    final = final_guidance_steps is not None and descent is not None
+    if final and final_method == "lbfgs":
+        final_descent: AcceleratedDescent | LimitedMemoryBFGS | None = LimitedMemoryBFGS(cost, guidance_scale, clean)
+    else:
+        final_descent = descent
     for k in tqdm(reversed(range(top)), total=top, desc="sampling", disable=not progress, leave=False):
-        kk = torch.full((shape[0],), k, dtype=torch.long, device=device)
+        kk = torch.full((shape[0],), schedule.network_step(k), dtype=torch.long, device=device)
         estimate = lambda z: clean(denoise(z, kk))  # noqa: E731  network's clean trajectory, inpainted (and projected)
         shift = None
         if guided and guidance == "paper":
@@ -160,9 +197,10 @@ def p_sample_loop(
         else:
             with torch.no_grad():
                 x0_hat = estimate(x)
-            if descent is not None:
-                n = guidance_steps if k > 0 or final_guidance_steps is None else final_guidance_steps
-                x0_hat = descent.minimize(x0_hat, n)  # eq. (5)
+            if k == 0 and final:
+                x0_hat = final_descent.minimize(x0_hat, final_guidance_steps)  # eq. (5), the final steps
+            elif descent is not None and not (final and final_only):
+                x0_hat = descent.minimize(x0_hat, guidance_steps)  # eq. (5)
         mean, variance = schedule.posterior(x0_hat, x, k)  # eqs. (3), (4)
         if shift is not None:
             mean = mean + shift

@@ -11,7 +11,10 @@ x^k = q_sample(x0, k, ε) (start and target inpainted), plus with DSD the invers
 Planning: DDPM ancestral sampling (`sedc.diffusion.p_sample_loop`) with the start y0 and
 target yf inpainted at every step and energy guidance (`sedc.guidance`: the paper's mean shift
 or the toolkit's accelerated steps on x̂0) on J = Σ_t dt dx ‖u_t‖² (`dynamics.metrics.energy`)
-divided by the training data's mean energy J_data.
+divided by the training data's mean energy J_data. Where final guidance steps apply
+(`SEDC.final_guidance_steps`), preset cpu samples the denoising steps unguided
+and minimise J at the last step only, by per-sample L-BFGS over the feasible set
+(``guidance_final_only``, ``guidance_final_method="lbfgs"``).
 
 Execution (DESIGN section 5, `sedc.execution`): ``"open-loop"`` applies u_t = f_φ(ŷ_t, ŷ_{t+1})
 from the generated states; ``"closed-loop"`` runs the plant (the system the model was built
@@ -480,7 +483,7 @@ class SEDC:
             cond = torch.cat([y0n, yfn], dim=-1)
             out.append(p_sample_loop(
                 denoise=self._denoise_fn(cond),
-                schedule=self.schedule,
+                schedule=self.schedule if not self.config.sampling_steps else self.schedule.respaced(self.config.sampling_steps),
                 shape=(a.shape[0], self.T + 1, self.channels),
                 generator=gen,
                 condition=self._condition(y0n, yfn),
@@ -492,6 +495,8 @@ class SEDC:
                 device=self.device,
                 progress=not self.config.quiet,
                 project=self._projection(),
+                final_method=self.config.guidance_final_method,
+                final_only=self.config.guidance_final_only,
             ))
         for m in self.modules():
             m.train()

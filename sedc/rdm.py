@@ -307,6 +307,7 @@ class RDM(SEDC):
                 denoise=self._denoise_fn(cond), schedule=self.schedule, shape=tuple(known.shape), generator=gen,
                 condition=condition, cost=cost, guidance_scale=guidance_scale, guidance_steps=self.config.guidance_steps,
                 final_guidance_steps=self.final_guidance_steps, guidance=self.config.guidance,
+                final_method=self.config.guidance_final_method, final_only=self.config.guidance_final_only,
                 device=self.device, init=None if start_step is None else known, start_step=start_step,
             ))
         self.denoiser.train()

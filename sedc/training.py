@@ -8,6 +8,8 @@ on the transitions of the batch (standardized controls, teacher-forced component
 `optimise` runs Adam on their sum with gradient-norm clipping and a learning-rate schedule
 (`SEDCConfig.lr_schedule`: cosine to 5 % of the rate, or the paper's step decay ×0.1 at half
 the steps; constant for GSF fine-tuning), optionally with early stopping on a validation set.
+Adam and the clip run in their ``foreach`` form (one kernel over all tensors): the same
+numbers as the per-tensor loop that is PyTorch's default on the CPU, in less time.
 `train_inverse` runs the toolkit's extra steps of the inverse model alone on every training
 transition (``inverse_steps``; the paper trains it jointly only).
 """
@@ -94,7 +96,7 @@ def optimise(model: "SEDC", pick: Callable[[torch.Generator], tuple[torch.Tensor
     weights, which are restored)."""
     params = model.parameters() if params is None else params
     loss_fn = model.losses if losses is None else losses
-    opt = torch.optim.Adam(params, lr=lr)
+    opt = torch.optim.Adam(params, lr=lr, foreach=True)  # one kernel per update over all tensors: same numbers
     sched = scheduler(opt, schedule, steps, lr)
     best = before = float("nan")
     best_state, bad, done, best_step = None, 0, 0, 0
@@ -109,7 +111,7 @@ def optimise(model: "SEDC", pick: Callable[[torch.Generator], tuple[torch.Tensor
         la, lb = loss_fn(y, u, k, noise)
         opt.zero_grad(set_to_none=True)
         (la + lb).backward()
-        torch.nn.utils.clip_grad_norm_(params, model.config.grad_clip)
+        torch.nn.utils.clip_grad_norm_(params, model.config.grad_clip, foreach=True)
         opt.step()
         if sched is not None:
             sched.step()
@@ -159,7 +161,7 @@ def train_inverse(model: "SEDC", train: Trajectories, gen: torch.Generator) -> f
     t0 = time.perf_counter()
     feats, un = transitions(model, train)
     params = list(p for p in model.inverse.parameters() if p.requires_grad)
-    opt = torch.optim.Adam(params, lr=cfg.inverse_learning_rate)
+    opt = torch.optim.Adam(params, lr=cfg.inverse_learning_rate, foreach=True)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.inverse_steps, eta_min=0.01 * cfg.inverse_learning_rate)
     B = min(cfg.inverse_field_batch if model.inverse_kind == "field-conv" else cfg.inverse_batch, feats.shape[0])
     bar = tqdm(range(cfg.inverse_steps), desc=f"SEDC inverse model {model.system.name}", disable=cfg.quiet, leave=False)
@@ -168,7 +170,7 @@ def train_inverse(model: "SEDC", train: Trajectories, gen: torch.Generator) -> f
         loss = ((model.inverse.teacher_forced(feats[idx], un[idx]) - un[idx]) ** 2).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+        torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip, foreach=True)
         opt.step()
         sched.step()
         if step % 100 == 0:

@@ -146,6 +146,10 @@ def test_inverse_model_follows_the_config_and_the_system() -> None:
         sedc.SEDC(pendulum, preset="smoke", inverse_model="cnn")
     with pytest.raises(ValueError, match="gsf_validation must be one of"):
         sedc.SEDC(pendulum, preset="smoke", gsf_validation="all")
+    with pytest.raises(ValueError, match="guidance_final_method must be one of"):
+        sedc.SEDC(pendulum, preset="smoke", guidance_final_method="adam")
+    with pytest.raises(ValueError, match="guidance_final_only must be True or False"):
+        sedc.SEDC(pendulum, preset="smoke", guidance_final_only=1)
 
 
 def test_inverse_linear_part_is_least_squares() -> None:
@@ -531,6 +535,14 @@ def test_final_guidance_steps_where_the_plan_stays_feasible() -> None:
     assert float(res.abs().max()) < 1e-4
     np.testing.assert_array_equal(plan.y_pred[:, 0], y0)
     np.testing.assert_array_equal(plan.y_pred[:, -1], yf)
+    # the presets' form: unguided denoising, then L-BFGS on the same feasible set
+    lb = sedc.SEDC(osc, preset="smoke", guidance_final_steps=30, guidance_final_method="lbfgs",
+                   guidance_final_only=True).fit(data)
+    plan_lb = lb.plan(y0, yf)
+    res = lb.constraints().residual(lb._norm_y(torch.as_tensor(plan_lb.y_pred, dtype=torch.float32)))
+    assert float(res.abs().max()) < 1e-4
+    free = lb.plan(y0, yf, guidance_scale=0.0)
+    assert np.all(plan_lb.info["energy"] < free.info["energy"])
 
 
 @pytest.mark.parametrize("name,rank,null", [
@@ -655,6 +667,112 @@ def test_guidance_step_adapts_to_a_stiff_cost() -> None:
     out = descent.minimize(x, 20)
     assert torch.all(cost(out) < 1e-3 * cost(x))
     assert torch.all(descent.step_size < 1e-5) and descent.step_size.shape == (4,)
+
+
+def test_respaced_schedule_keeps_the_noise_levels_of_its_steps() -> None:
+    """`Schedule.respaced`: the kept steps' ᾱ unchanged and chained by the new betas
+    (Π α' = ᾱ'), first and last step kept; the sampler calls the denoiser on the kept steps'
+    original indices, from the top down; bad counts raise."""
+    s = Schedule.cosine(50)
+    r = s.respaced(13)
+    assert r.K == 13 and int(r.steps[0]) == 0 and int(r.steps[-1]) == 49
+    assert torch.all(torch.diff(r.steps) > 0)
+    torch.testing.assert_close(r.alphas_cumprod, s.alphas_cumprod[r.steps])
+    torch.testing.assert_close(torch.cumprod(r.alphas.double(), 0).float(), r.alphas_cumprod, rtol=1e-5, atol=1e-7)
+    assert s.respaced(50) is s and s.respaced(80) is s
+    seen: list[int] = []
+
+    def denoise(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        seen.append(int(k[0]))
+        return 0.5 * x
+
+    p_sample_loop(denoise, r, (2, 5, 1), torch.Generator().manual_seed(0), lambda z: z)
+    assert seen == [int(k) for k in reversed(r.steps)]
+    with pytest.raises(ValueError, match="respaced needs an int count >= 2"):
+        s.respaced(1)
+    with pytest.raises(ValueError, match=r"sampling_steps must be 0 \(all\) or lie in \[2, diffusion_steps = 8\]"):
+        SEDCConfig(diffusion_steps=8, sampling_steps=9)
+
+
+def _quadratic_problem(B: int = 3, L: int = 12, D: int = 2, seed: int = 0):
+    """A convex quadratic J(x)[b] = ½ (x_b − c)ᵀ H (x_b − c) along time (H a stiff
+    second-difference operator plus a ridge, c one reference for every sample, so J is per
+    sample), each sample's ends inpainted to its own values; and the exact constrained
+    minimiser (the interior's linear system)."""
+    g = torch.Generator().manual_seed(seed)
+    c = torch.randn(L, D, generator=g, dtype=torch.float64)
+    ends = torch.randn(B, 2, D, generator=g, dtype=torch.float64)
+    Dm = torch.diff(torch.eye(L, dtype=torch.float64), dim=0)  # (L-1, L)
+    H = 400.0 * Dm.T @ Dm + 0.1 * torch.eye(L, dtype=torch.float64)  # condition number ~ 1e4
+
+    def cost(x: torch.Tensor) -> torch.Tensor:
+        e = x - c.to(x.dtype)
+        return 0.5 * torch.einsum("bld,lm,bmd->b", e, H.to(x.dtype), e)
+
+    def condition(x: torch.Tensor) -> torch.Tensor:
+        x = x.clone()
+        x[:, 0], x[:, -1] = ends[:, 0], ends[:, 1]
+        return x
+
+    # interior z minimises ½ zᵀ H_ii z + zᵀ (H_ib x_b − H_ii c_i − H_ib c_b) per sample and channel
+    i, b = slice(1, L - 1), [0, L - 1]
+    rhs = (H[i][:, i] @ c[i])[None] - torch.einsum("lm,bmd->bld", H[i][:, b], ends - c[b][None])
+    exact = condition(torch.zeros(B, L, D, dtype=torch.float64))
+    exact[:, i] = torch.linalg.solve(H[i][:, i], rhs)
+    return cost, condition, exact
+
+
+def test_lbfgs_reaches_the_constrained_minimum_of_a_stiff_quadratic() -> None:
+    """Per-sample L-BFGS on a quadratic of condition number ~1e4 over the inpainted set: the
+    exact minimiser in far fewer iterations than steepest descent needs, J never increasing,
+    the inpainted entries exact; each sample's result the same alone as in its batch."""
+    cost, condition, exact = _quadratic_problem()
+    x0 = torch.zeros_like(exact)
+    out = sedc.guidance.LimitedMemoryBFGS(cost, 1.0, condition).minimize(x0, 60)
+    torch.testing.assert_close(out, exact, atol=1e-6, rtol=0)
+    assert torch.equal(out[:, [0, -1]], condition(x0)[:, [0, -1]])
+    fista = sedc.AcceleratedDescent(cost, 1.0, condition).minimize(x0, 60)
+    assert torch.all(cost(out) - cost(exact) < 1e-3 * (cost(fista) - cost(exact)))
+    costs = [float(cost(condition(x0))[0])]
+    for n in (1, 2, 5, 10, 20):
+        costs.append(float(cost(sedc.guidance.LimitedMemoryBFGS(cost, 1.0, condition).minimize(x0, n))[0]))
+    assert all(b <= a for a, b in zip(costs, costs[1:]))
+    alone_cond = lambda z: condition(torch.cat([z, z[:1].repeat(2, 1, 1)]))[:1]  # noqa: E731  sample 0's ends
+    for n in (3, 8):  # before convergence, where a shared line search or memory would show
+        alone = sedc.guidance.LimitedMemoryBFGS(cost, 1.0, alone_cond).minimize(x0[:1], n)
+        batch = sedc.guidance.LimitedMemoryBFGS(cost, 1.0, condition).minimize(x0, n)
+        torch.testing.assert_close(alone, batch[:1], atol=1e-12, rtol=0)
+
+
+def test_final_only_guides_at_the_last_step_alone() -> None:
+    """``final_only``: the cost is evaluated at k = 0 only; L-BFGS there reaches a lower cost than
+    the same number of accelerated steps on a stiff cost."""
+    cost_q, condition, exact = _quadratic_problem(B=2, L=9, D=2, seed=1)
+    cost_q32 = cost_q
+    cond32 = lambda z: condition(z.double()).float()  # noqa: E731
+    s = Schedule.cosine(10)
+    seen: list[int] = []
+    state = {"k": -1}
+
+    def denoise(x: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+        state["k"] = int(k[0])
+        return 0.5 * x
+
+    def cost(x: torch.Tensor) -> torch.Tensor:
+        seen.append(state["k"])
+        return cost_q32(x)
+
+    results = {}
+    for method, only in (("fista", False), ("lbfgs", True), ("fista", True)):
+        seen.clear()
+        g = torch.Generator().manual_seed(0)
+        results[method, only] = p_sample_loop(denoise, s, (2, 9, 2), g, cond32, cost, 1.0, guidance_steps=2,
+                                              final_guidance_steps=40, final_method=method, final_only=only)
+        assert (set(seen) == {0}) == only and seen
+    assert torch.all(cost_q32(results["lbfgs", True]) < cost_q32(results["fista", True]))
+    torch.testing.assert_close(results["lbfgs", True].double(), exact, atol=1e-3, rtol=0)
+    with pytest.raises(ValueError, match="final_method must be 'fista' or 'lbfgs'"):
+        p_sample_loop(denoise, s, (2, 9, 2), torch.Generator(), cond32, cost, 1.0, final_method="newton")
 
 
 def test_paper_guidance_is_the_mean_shift_through_the_denoiser() -> None:
