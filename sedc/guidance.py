@@ -66,6 +66,15 @@ def mean_shift(x_k: torch.Tensor, clean_estimate: Callable[[torch.Tensor], torch
     return x0.detach(), -(scale * variance) * g
 
 
+def value_and_grad(cost: Cost, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(J(x), ∇J(x))`` of a per-sample cost at ``x (B, L, D)``: ``(B,)`` detached and ``(B, L, D)``."""
+    with torch.enable_grad():
+        xi = x.detach().requires_grad_(True)
+        J = cost(xi)
+        g = torch.autograd.grad(J.sum(), xi)[0]
+    return J.detach(), g
+
+
 class AcceleratedDescent:
     """Projected accelerated gradient descent on J, the ``"x0-fista"`` guidance: FISTA with
     backtracking and adaptive restart (Beck & Teboulle 2009; O'Donoghue & Candès 2015), one step
@@ -111,11 +120,8 @@ class AcceleratedDescent:
         for _ in range(steps):
             t_next = (1 + torch.sqrt(1 + 4 * t * t)) / 2
             y = condition(x + ((t - 1) / t_next).view(shape) * (x - x_prev))  # Nesterov extrapolation
-            with torch.enable_grad():
-                yi = y.detach().requires_grad_(True)
-                J = cost(yi)
-                g = torch.autograd.grad(J.sum(), yi)[0]
-            y, J = y.detach(), J.detach()
+            J, g = value_and_grad(cost, y)
+            y = y.detach()
             lam = torch.clamp(4 * lam, max=self.scale)
             with torch.no_grad():
                 trial = condition(y - lam.view(shape) * g)
@@ -191,13 +197,6 @@ class LimitedMemoryBFGS:
     def __init__(self, cost: Cost, scale: float, condition: Condition) -> None:
         self.cost, self.scale, self.condition = cost, float(scale), condition
 
-    def _value_grad(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        with torch.enable_grad():
-            xi = x.detach().requires_grad_(True)
-            J = self.cost(xi)
-            g = torch.autograd.grad(J.sum(), xi)[0]
-        return J.detach(), g
-
     def minimize(self, x0_hat: torch.Tensor, steps: int) -> torch.Tensor:
         """``steps`` L-BFGS iterations from ``condition(x0_hat) (B, L, D)``; returns the last iterate."""
         cost, clean = self.cost, self.condition
@@ -205,7 +204,7 @@ class LimitedMemoryBFGS:
         shape = (-1, *[1] * (x.dim() - 1))
         origin = clean(torch.zeros_like(x))
         P = lambda v: clean(v) - origin  # noqa: E731  the set's directions
-        f, g = self._value_grad(x)
+        f, g = value_and_grad(self.cost, x)
         g = P(g)
         gamma = torch.clamp(1.0 / g.abs().flatten(1).sum(1).clamp(min=1e-30), max=self.scale)
         memory: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
@@ -229,7 +228,7 @@ class LimitedMemoryBFGS:
                 slope = torch.where(uphill, _dot(g, d), slope)
                 t = torch.ones_like(f)
                 trial = clean(x + d)
-                f_t, g_t = self._value_grad(trial)
+                f_t, g_t = value_and_grad(self.cost, trial)
                 worse = ~(f_t <= f + ARMIJO * t * slope) & ~done
                 halved = torch.zeros_like(worse)
                 for _ in range(MAX_HALVINGS):
@@ -243,7 +242,7 @@ class LimitedMemoryBFGS:
                     worse[rows] = ~(f_t[rows] <= f[rows] + ARMIJO * t[rows] * slope[rows])
                 redo = (halved & ~worse).nonzero().squeeze(1)
                 if redo.numel():
-                    g_t[redo] = self._value_grad(trial[redo])[1]
+                    g_t[redo] = value_and_grad(self.cost, trial[redo])[1]
                 keep = (worse | done).view(shape)
                 x_new = torch.where(keep, x, trial)
                 f_new = torch.where(worse | done, f, f_t)
