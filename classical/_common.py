@@ -9,7 +9,7 @@ import numpy as np
 import scipy.linalg
 import torch
 
-from dynamics import ControlSystem, LinearSystem, Trajectories
+from dynamics import ControlSystem, LinearSystem, Plant, Trajectories
 from dynamics.ops import CasadiOps
 
 PRESETS = ("smoke", "cpu", "paper")
@@ -93,8 +93,9 @@ def prepare_controls(system: ControlSystem, u: Any, batch: int, name: str = "u_i
     return u
 
 
-def advance(system: ControlSystem, y: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One control interval of the plant for rows ``y`` (B, N) under ``u`` (B, M).
+def advance(plant: Plant, y: np.ndarray, u: np.ndarray, t: int, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Interval ``t`` of the plant for rows ``y`` (B, N) under ``u`` (B, M); ``rows`` names the
+    plant's tasks (default: all, in order; `dynamics.Plant`).
 
     Returns ``(y_next, alive)``: rows whose next state is not finite (a diverging closed loop)
     keep their current state and are flagged ``alive = False`` instead of raising.
@@ -102,7 +103,7 @@ def advance(system: ControlSystem, y: np.ndarray, u: np.ndarray) -> tuple[np.nda
     alive = np.all(np.isfinite(u), axis=1)
     u = np.where(alive[:, None], u, 0.0)
     with np.errstate(all="ignore"):
-        y_next = np.asarray(system.step(y, u))
+        y_next = np.asarray(plant.step(y, u, t, rows))
     alive &= np.all(np.isfinite(y_next), axis=1) & (np.abs(y_next).max(axis=1) < 1e12)
     return np.where(alive[:, None], y_next, y), alive
 

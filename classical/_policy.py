@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from dynamics import ControlSystem
+from dynamics import ControlSystem, Plant, as_plant
 
 #: Goal relabelling schemes: the final state only, or the final state mixed with future states.
 RELABELS = ("final", "future")
@@ -208,13 +208,16 @@ def frozen_copy(module: nn.Module) -> nn.Module:
     return out
 
 
-def closed_loop(system: ControlSystem, policy: GaussianPolicy, y0: np.ndarray, yf: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """Run ``u_t = μ(y_t, yf, T - t)`` against the plant, ``y_{t+1} = system.step(y_t, u_t)``.
+def closed_loop(system: ControlSystem, policy: GaussianPolicy, y0: np.ndarray, yf: np.ndarray,
+                plant: Plant | ControlSystem | None = None) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Run ``u_t = μ(y_t, yf, T - t)`` against the plant, ``y_{t+1} = plant.step(y_t, u_t, t)``
+    (``plant``: default ``system``; row b is the plant's task b, `dynamics.Plant`).
 
     Returns ``u`` (B, T, M), the visited states ``y`` (B, T+1, N) and a per-task status: ``"ok"``,
     or ``"diverged at interval t"`` when the plant state became non-finite (that task's later
     controls are then zero and its later states repeat the last finite state).
     """
+    plant = as_plant(plant, system)
     B, T = y0.shape[0], system.horizon
     u = np.zeros((B, T, system.control_dim))
     y = np.zeros((B, T + 1, system.state_dim))
@@ -230,7 +233,7 @@ def closed_loop(system: ControlSystem, policy: GaussianPolicy, y0: np.ndarray, y
         bad = ~np.isfinite(u_t).all(1)
         u_t[bad] = 0.0
         with np.errstate(all="ignore"):
-            nxt = np.asarray(system.step(y[rows, t], u_t), dtype=np.float64)
+            nxt = np.asarray(plant.step(y[rows, t], u_t, t, rows), dtype=np.float64)
         u[rows, t] = u_t
         finite = np.isfinite(nxt).all(1) & ~bad
         y[rows[finite], t + 1] = nxt[finite]

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from dynamics import ControlSystem, Plan, Trajectories
+from dynamics import ControlSystem, Plan, Plant, Trajectories
 
 from . import _policy
 from ._common import check_data, check_preset, check_seed, check_system, prepare_tasks
@@ -186,13 +186,13 @@ class BehaviourCloning:
         return self
 
     # ------------------------------------------------------------------ planning
-    def plan(self, y0: Any, yf: Any) -> Plan:
+    def plan(self, y0: Any, yf: Any, plant: Plant | ControlSystem | None = None) -> Plan:
         """Closed-loop controls steering ``y0`` (B, N) towards ``yf`` (B, N) in T intervals:
-        ``u_t = μ(y_t, yf, T - t)``, ``y_{t+1} = system.step(y_t, u_t)``. Returns `Plan` with ``u``
-        (B, T, M) and the visited states ``y_pred`` (B, T+1, N)."""
+        ``u_t = μ(y_t, yf, T - t)``, ``y_{t+1} = plant.step(y_t, u_t, t)`` (``plant``: default the
+        system). Returns `Plan` with ``u`` (B, T, M) and the visited states ``y_pred`` (B, T+1, N)."""
         if self.policy is None:
             raise ValueError("BehaviourCloning.plan needs a fitted policy; call fit(data) first")
-        return run_policy(self.system, self.policy, y0, yf, {"training": self.diagnostics})
+        return run_policy(self.system, self.policy, y0, yf, {"training": self.diagnostics}, plant)
 
 
 def copy_state(module: torch.nn.Module) -> dict[str, torch.Tensor]:
@@ -200,10 +200,12 @@ def copy_state(module: torch.nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().clone() for k, v in module.state_dict().items()}
 
 
-def run_policy(system: ControlSystem, policy: _policy.GaussianPolicy, y0: Any, yf: Any, info: dict[str, Any]) -> Plan:
-    """Validate the tasks, run ``policy`` closed loop (see `_policy.closed_loop`) and wrap it as
-    a `Plan` whose info adds ``status`` per task and ``plan_seconds`` to ``info``."""
+def run_policy(system: ControlSystem, policy: _policy.GaussianPolicy, y0: Any, yf: Any, info: dict[str, Any],
+               plant: Plant | ControlSystem | None = None) -> Plan:
+    """Validate the tasks, run ``policy`` closed loop in ``plant`` (default ``system``; see
+    `_policy.closed_loop`) and wrap it as a `Plan` whose info adds ``status`` per task and
+    ``plan_seconds`` to ``info``."""
     y0, yf = prepare_tasks(system, y0, yf)
     start = time.perf_counter()
-    u, y, status = _policy.closed_loop(system, policy, y0, yf)
+    u, y, status = _policy.closed_loop(system, policy, y0, yf, plant)
     return Plan(u, y, {**info, "status": status, "plan_seconds": time.perf_counter() - start})

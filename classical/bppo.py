@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from dynamics import ControlSystem, Plan, Trajectories
+from dynamics import ControlSystem, Plan, Plant, Trajectories
 
 from . import _policy
 from ._common import check_data, check_seed, check_system
@@ -316,9 +316,9 @@ class BPPO:
         return self
 
     # ------------------------------------------------------------------ planning
-    def plan(self, y0: Any, yf: Any) -> Plan:
+    def plan(self, y0: Any, yf: Any, plant: Plant | ControlSystem | None = None) -> Plan:
         """Closed-loop controls of the improved policy's mean, ``u_t = μ_π(y_t, yf, T - t)``,
-        against ``system.step``; `Plan` with ``u`` (B, T, M) and visited states (B, T+1, N)."""
+        against ``plant`` (default the system); `Plan` with ``u`` (B, T, M) and visited states (B, T+1, N)."""
         if self.policy is None:
             raise ValueError("BPPO.plan needs a fitted policy; call fit(data) first")
-        return run_policy(self.system, self.policy, y0, yf, {"training": self.diagnostics})
+        return run_policy(self.system, self.policy, y0, yf, {"training": self.diagnostics}, plant)

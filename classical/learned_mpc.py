@@ -10,9 +10,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from dynamics import ControlSystem, Plan, Trajectories
+from dynamics import ControlSystem, Plan, Plant, Trajectories, as_plant
 
-from ._common import advance, check_data, check_preset, check_seed, check_system, prepare_tasks
+from ._common import advance, check_data, check_preset, check_seed, check_system, prepare_controls, prepare_tasks
 
 #: Preset sizes: hidden width, training-epoch cap, L-BFGS iterations (first solve, replans),
 #: replanning period as a fraction of the horizon.
@@ -80,13 +80,21 @@ class LearnedMPC:
     outside the data) through the smooth reparametrisation ``u = c tanh(z / c)``, by L-BFGS
     on ``z`` (strong-Wolfe line search; preset iterations for the first solve and for each
     warm-started replan, which starts from the shifted previous plan; the first starts from
-    ``u = 0``). The tasks of one call are summed into one objective and share the line
-    search, so a task's plan can depend slightly on the other tasks of its batch; a
-    batch-size-one call gives each task its own solve. The planned controls are applied
-    to ``system`` (the plant) and the plant's measured state starts the next replan.
-    ``Plan.u`` is what was applied; ``y_pred`` is the realised closed-loop trajectory;
-    ``info["y_forecast"]`` the model's forecast of the first plan; ``info["status"]`` per task
-    ``"ok"`` / ``"plant_diverged"``; ``info["one_step_error"]`` (held out); ``solve_seconds``.
+    ``u = 0``, or from ``u_init`` when given, clipped into the trust region). The tasks of one
+    call are summed into one objective and share the line search, so a task's plan can depend
+    slightly on the other tasks of its batch; a batch-size-one call gives each task its own
+    solve. The planned controls are applied to the plant (``system``, or ``plan(...,
+    plant=)``, e.g. a `dynamics.Plant` with noise or mismatch) and the plant's measured state
+    starts the next replan. ``Plan.u`` is what was applied; ``y_pred`` is the realised
+    closed-loop trajectory; ``info["y_forecast"]`` the model's forecast of the first plan;
+    ``info["status"]`` per task ``"ok"`` / ``"plant_diverged"``; ``info["one_step_error"]``
+    (held out); ``iterations`` (the L-BFGS iterations of the call's solves, which the batch
+    shares); ``solve_seconds``.
+
+    With ``window=H`` and ``plan(..., reference=ŷ)`` (a state path, e.g. a diffusion plan) a
+    solve at step ``t`` covers only ``u_t … u_{t+H-1}`` and its terminal term targets ``ŷ_{t+H}``
+    in place of ``yf`` (``yf`` once ``t + H ≥ T``); the controls beyond the window keep their
+    previous values (the warm start's, shifted) until a window reaches them.
 
     ``seed`` fixes the split, the initial weights and the batch order: same seed, same plans.
     """
@@ -99,6 +107,7 @@ class LearnedMPC:
         terminal_weight: float = 1e4,
         width: int | None = None,
         epochs: int | None = None,
+        window: int | None = None,
     ) -> None:
         self.system = check_system(system, "LearnedMPC")
         self.preset, self.seed = check_preset(preset), check_seed(seed)
@@ -109,6 +118,9 @@ class LearnedMPC:
             cfg["epochs"] = int(epochs)
         self.config = cfg
         self.terminal_weight = float(terminal_weight)
+        if window is not None and (isinstance(window, bool) or not isinstance(window, (int, np.integer)) or not 1 <= window <= system.horizon):
+            raise ValueError(f"window must be an int in 1..{system.horizon} (the horizon) or None; got {window!r}")
+        self.window = None if window is None else int(window)
         self.model: ResidualModel | None = None
         self.one_step_error = math.nan
         self.one_step_error_rel = math.nan
@@ -198,12 +210,26 @@ class LearnedMPC:
             return total
 
         opt.step(closure)
+        self._iterations += int(opt.state[opt._params[0]].get("n_iter", 0))
         out = (c * torch.tanh(z / c)).detach()
         return torch.where(torch.isfinite(out), out, torch.zeros_like(out))
 
-    def plan(self, y0: Any, yf: Any) -> Plan:
-        """Closed-loop receding-horizon control of ``system`` from ``y0`` (B, N) towards ``yf`` (B, N)."""
+    def plan(self, y0: Any, yf: Any, plant: Plant | ControlSystem | None = None, u_init: Any = None,
+             reference: Any = None) -> Plan:
+        """Closed-loop receding-horizon control from ``y0`` (B, N) towards ``yf`` (B, N) in
+        ``plant`` (default: the system; row b is the plant's task b). ``u_init`` (B, T, M),
+        optional: the first solve's starting controls (default 0), e.g. another method's plan.
+        ``reference`` (B, T+1, N): the path a ``window``-ed solve ends on (needed with ``window``)."""
         y0, yf = prepare_tasks(self.system, y0, yf)
+        plant = as_plant(plant, self.system)
+        B0, T0, N0 = y0.shape[0], self.system.horizon, self.system.state_dim
+        if self.window is not None:
+            reference = np.array(reference if reference is not None else np.nan, dtype=np.float64)
+            if reference.shape != (B0, T0 + 1, N0) or not np.isfinite(reference).all():
+                raise ValueError(f"window={self.window} needs plan(..., reference=) with a finite state path of shape "
+                                 f"{(B0, T0 + 1, N0)}; got shape {reference.shape}")
+        elif reference is not None:
+            raise ValueError("reference needs window=H (the intervals a solve covers before it)")
         if self.model is None:
             raise RuntimeError("LearnedMPC has no model: call fit(data) first")
         s = self.system
@@ -211,6 +237,7 @@ class LearnedMPC:
         k = max(1, math.ceil(T * self.config["replan_fraction"]))
         first, later = self.config["iters"]
         start = time.perf_counter()
+        self._iterations = 0
         yf_t = torch.as_tensor(yf)
         y = y0.copy()
         U = np.zeros((B, T, M))
@@ -218,18 +245,25 @@ class LearnedMPC:
         Y[:, 0] = y
         alive = np.ones(B, dtype=bool)
         u_plan = torch.zeros((B, T, M), dtype=torch.float64)
+        if u_init is not None:
+            u_plan = torch.as_tensor(prepare_controls(s, u_init, B))
+            u_plan = torch.maximum(torch.minimum(u_plan, 0.999 * self.u_bound), -0.999 * self.u_bound)
         forecast = None
         t = 0
         while t < T:
-            u_plan = self._optimise(torch.as_tensor(y), yf_t, u_plan, first if t == 0 else later)
+            h, target = T - t, yf_t
+            if self.window is not None and t + self.window < T:
+                h, target = self.window, torch.as_tensor(reference[:, t + self.window])
+            u_win = self._optimise(torch.as_tensor(y), target, u_plan[:, :h], first if t == 0 else later)
+            u_plan = torch.cat([u_win, u_plan[:, h:]], dim=1)
             if forecast is None:
                 with torch.no_grad():
                     forecast = self.model.rollout(torch.as_tensor(y0), u_plan).numpy()
-            n_apply = min(k, T - t)
+            n_apply = min(k, h)
             for j in range(n_apply):
                 u = np.where(alive[:, None], u_plan[:, j].numpy(), 0.0)
                 U[:, t + j] = u
-                y, ok = advance(s, y, u)
+                y, ok = advance(plant, y, u, t + j)
                 alive &= ok
                 Y[:, t + j + 1] = np.where(alive[:, None], y, np.nan)
             u_plan = u_plan[:, n_apply:]
@@ -241,6 +275,7 @@ class LearnedMPC:
             "one_step_error_rel": self.one_step_error_rel,
             "y_forecast": forecast,
             "replan_every": k,
+            "iterations": [self._iterations] * B,  # L-BFGS iterations of the batch's shared solves
             "solve_seconds": [seconds / B] * B,
         }
         return Plan(u=U, y_pred=Y, info=info)

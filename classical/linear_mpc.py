@@ -9,7 +9,7 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
-from dynamics import ControlSystem, LinearSystem, Plan, Trajectories
+from dynamics import ControlSystem, LinearSystem, Plan, Plant, Trajectories, as_plant
 
 from ._common import Linearizer, check_system, prepare_tasks
 
@@ -119,9 +119,11 @@ class LinearMPC:
             return u.value.reshape(H, M), ("soft_fallback" if self.terminal == "hard" else "optimal"), self.terminal == "hard"
         return np.zeros((H, M)), status, True
 
-    def plan(self, y0: Any, yf: Any) -> Plan:
-        """Controls steering each ``y0[b]`` (B, N) to ``yf[b]`` (B, N); `Plan` with ``u`` (B, T, M)."""
+    def plan(self, y0: Any, yf: Any, plant: Plant | ControlSystem | None = None) -> Plan:
+        """Controls steering each ``y0[b]`` (B, N) to ``yf[b]`` (B, N); `Plan` with ``u`` (B, T, M).
+        ``plant`` (receding mode): what the loop runs in (default the system; row b is its task b)."""
         y0, yf = prepare_tasks(self.system, y0, yf)
+        plant = as_plant(plant, self.system)
         s = self.system
         B, T, N, M = y0.shape[0], s.horizon, s.state_dim, s.control_dim
         U = np.empty((B, T, M))
@@ -147,7 +149,8 @@ class LinearMPC:
                     if status == "optimal" and st != "optimal":
                         status = st
                     U[b, t] = u[0]
-                    y = np.asarray(s.step(y[None], u[0][None]))[0]
+                    with np.errstate(all="ignore"):
+                        y = np.asarray(plant.step(y[None], u[0][None], t, [b]))[0]
                     if not np.all(np.isfinite(y)):
                         U[b, t:] = 0.0
                         Y[b, t + 1 :] = np.nan

@@ -8,7 +8,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from dynamics import ControlSystem, Plan, Trajectories, energy, target_loss
+from dynamics import ControlSystem, Plan, Plant, Trajectories, as_plant, energy, target_loss
 
 from ._common import check_preset, check_seed, check_system, prepare_controls, prepare_tasks
 
@@ -40,10 +40,20 @@ class NonlinearMPC:
       the realised closed-loop trajectory. One NLP serves every step: a stage-activity
       parameter ``a_s ∈ {0, 1}`` turns the stages already passed into ``y_{s+1} = y_s``; their
       controls then act on nothing, so the cost sets them to zero. A failed re-solve keeps the
-      previous plan (still the best available) and records the status.
+      previous plan (still the best available) and records the status. ``plan(..., plant=)``
+      runs the loop in another plant than the model (a `dynamics.Plant` with noise, parameter
+      mismatch or an impulse): the NLP keeps the model ``system``, the measured state comes
+      from the plant.
+    * ``window=H`` (receding only; needs ``plan(..., reference=ŷ)``, a state path (B, T+1, N)
+      such as a diffusion plan): each re-solve at step ``t`` covers only the intervals
+      ``t … t+H-1`` and ends on the reference, ``y_{t+H} = ŷ_{t+H}`` (hard) or penalised towards
+      it (soft); once ``t + H ≥ T`` it ends on ``yf``. The same NLP serves: the stages after the
+      window are inactive too (``a_s = 0``), so ``Y_T = Y_{t+H}`` carries the terminal
+      condition. The path is the terminal reference of a shorter problem.
 
     Initial guess (both modes, first solve): ``u_init`` if given to `plan` (any plan, e.g.
-    another method's), with states simulated from it; otherwise ``u = 10⁻³·ξ`` (``ξ`` standard
+    another method's), with the states ``y_init`` if given, else states simulated from
+    ``u_init`` in the model; otherwise ``u = 10⁻³·ξ`` (``ξ`` standard
     normal from ``seed``; the small perturbation avoids the stationary point ``u = 0`` of
     systems whose inputs enter quadratically, such as ``nonaffine_mimo``) and states
     interpolated linearly from ``y0`` to ``yf``.
@@ -79,6 +89,9 @@ class NonlinearMPC:
         Seed of the initial-guess perturbation.
     max_iter : int, optional
         Overrides the preset's iteration cap.
+    window : int, optional
+        Receding mode: intervals per re-solve, ending on `plan`'s ``reference`` (see above);
+        None (default) solves the whole remaining horizon.
     """
 
     def __init__(
@@ -90,6 +103,7 @@ class NonlinearMPC:
         preset: str = "cpu",
         seed: int = 0,
         max_iter: int | None = None,
+        window: int | None = None,
     ) -> None:
         if mode not in ("open-loop", "receding"):
             raise ValueError(f"mode must be 'open-loop' or 'receding'; got {mode!r}")
@@ -101,6 +115,11 @@ class NonlinearMPC:
         self.terminal_weight = float(terminal_weight)
         self.preset, self.seed = check_preset(preset), check_seed(seed)
         self._max_iter = None if max_iter is None else int(max_iter)
+        if window is not None and (isinstance(window, bool) or not isinstance(window, (int, np.integer)) or not 1 <= window <= system.horizon):
+            raise ValueError(f"window must be an int in 1..{system.horizon} (the horizon) or None; got {window!r}")
+        if window is not None and mode != "receding":
+            raise ValueError("window needs mode='receding'")
+        self.window = None if window is None else int(window)
         self._solver: Any = None
 
     # ------------------------------------------------------------------ NLP
@@ -165,51 +184,71 @@ class NonlinearMPC:
         w = self.terminal_weight
         return float(energy(u[None], self.system.dt, self.system.dx)[0] + w * target_loss(y[:, -1], yf[None])[0])
 
-    def _initial(self, y0: np.ndarray, yf: np.ndarray, u_init: np.ndarray | None, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    def _initial(self, y0: np.ndarray, yf: np.ndarray, u_init: np.ndarray | None, y_init: np.ndarray | None,
+                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         s = self.system
         T = s.horizon
         if u_init is not None:
-            y = s.simulate(y0[None], u_init[None])[0]
+            y = y_init.copy() if y_init is not None else s.simulate(y0[None], u_init[None])[0]
             if np.all(np.isfinite(y)):
+                y[0] = y0
                 return u_init.copy(), y
         u = 1e-3 * rng.standard_normal((T, s.control_dim))
         w = np.linspace(0.0, 1.0, T + 1)[:, None]
         return u, (1 - w) * y0[None] + w * yf[None]
 
     # ------------------------------------------------------------------ plan
-    def plan(self, y0: Any, yf: Any, u_init: Any = None) -> Plan:
+    def plan(self, y0: Any, yf: Any, u_init: Any = None, y_init: Any = None, reference: Any = None,
+             plant: Plant | ControlSystem | None = None) -> Plan:
         """Controls steering each ``y0[b]`` (B, N) to ``yf[b]`` (B, N).
 
-        ``u_init`` (B, T, M), optional: warm start from any plan. Returns `Plan` with ``u``
-        (B, T, M) float64 (for receding, the controls applied in closed loop).
+        ``u_init`` (B, T, M), optional: warm start from any plan; ``y_init`` (B, T+1, N),
+        optional (with ``u_init``): its states as the first solve's shooting-state guess.
+        ``reference`` (B, T+1, N): the path a ``window``-ed receding solve ends on. ``plant``
+        (receding mode): what the loop runs in (default: the system; row b is the plant's task
+        b). Returns `Plan` with ``u`` (B, T, M) float64 (for receding, the controls applied in
+        closed loop).
         """
         y0, yf = prepare_tasks(self.system, y0, yf)
         B = y0.shape[0]
+        s = self.system
+        T, N, M = s.horizon, s.state_dim, s.control_dim
         if u_init is not None:
             u_init = prepare_controls(self.system, u_init, B)
+        if y_init is not None:
+            if u_init is None:
+                raise ValueError("y_init needs u_init (the states of the controls it guesses)")
+            y_init = _check_path(y_init, (B, T + 1, N), "y_init")
+        if self.window is not None:
+            if reference is None:
+                raise ValueError(f"window={self.window} needs plan(..., reference=) with a state path of shape {(B, T + 1, N)}")
+            reference = _check_path(reference, (B, T + 1, N), "reference")
+        elif reference is not None:
+            raise ValueError("reference needs window=H (the intervals a re-solve covers before it)")
+        plant = as_plant(plant, s)
         if self._solver is None:
             self._build()
         rng = np.random.default_rng(self.seed)
-        s = self.system
-        T, N, M = s.horizon, s.state_dim, s.control_dim
         U = np.empty((B, T, M))
         Yp = np.empty((B, T + 1, N))
         info: dict[str, list[Any]] = {"status": [], "success": [], "iterations": [], "solve_seconds": [], "objective": []}
         for b in range(B):
-            u0, y_guess = self._initial(y0[b], yf[b], None if u_init is None else u_init[b], rng)
+            u0, y_guess = self._initial(y0[b], yf[b], None if u_init is None else u_init[b], None if y_init is None else y_init[b], rng)
             start = time.perf_counter()
             if self.mode == "open-loop":
                 u, y, st = self._open_loop(y0[b], yf[b], u0, y_guess)
             else:
-                u, y, st = self._receding(y0[b], yf[b], u0, y_guess)
+                u, y, st = self._receding(y0[b], yf[b], u0, y_guess, plant.tasks([b]), None if reference is None else reference[b])
             info["solve_seconds"].append(time.perf_counter() - start)
             U[b], Yp[b] = u, y
             for key in ("status", "success", "iterations", "objective"):
                 info[key].append(st[key])
-        return Plan(u=U, y_pred=Yp, info={**info, "mode": self.mode, "terminal": self.terminal})
+        return Plan(u=U, y_pred=Yp, info={**info, "mode": self.mode, "terminal": self.terminal, "window": self.window})
 
-    def _params(self, y: np.ndarray, yf: np.ndarray, t: int) -> np.ndarray:
-        a = (np.arange(self.system.horizon) >= t).astype(float)
+    def _params(self, y: np.ndarray, yf: np.ndarray, t: int, end: int | None = None) -> np.ndarray:
+        """NLP parameters: start ``y``, terminal target ``yf`` and stage activity ``a_s = [t ≤ s < end]``."""
+        steps = np.arange(self.system.horizon)
+        a = ((steps >= t) & (steps < (self.system.horizon if end is None else end))).astype(float)
         return np.concatenate([y, yf, a])
 
     def _open_loop(self, y0: np.ndarray, yf: np.ndarray, u0: np.ndarray, y_guess: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
@@ -222,7 +261,8 @@ class NonlinearMPC:
         st = {"status": stats["return_status"], "success": bool(stats["success"]), "iterations": int(stats["iter_count"]), "objective": f}
         return u, y, st
 
-    def _receding(self, y0: np.ndarray, yf: np.ndarray, u0: np.ndarray, y_guess: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    def _receding(self, y0: np.ndarray, yf: np.ndarray, u0: np.ndarray, y_guess: np.ndarray, plant: Plant,
+                  reference: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
         s = self.system
         T = s.horizon
         u_plan, y_plan = u0.copy(), y_guess.copy()
@@ -234,14 +274,20 @@ class NonlinearMPC:
         for t in range(T):
             y_plan[: t + 1] = y
             u_plan[:t] = 0.0
-            x, stats, f = self._solve(self._pack(u_plan, y_plan), self._params(y, yf, t))
+            end, target = T, yf
+            if self.window is not None and reference is not None and t + self.window < T:
+                end, target = t + self.window, reference[t + self.window]
+                y_plan[end:] = y_plan[end]  # the inactive stages after the window hold the terminal state
+            x, stats, f = self._solve(self._pack(u_plan, y_plan), self._params(y, target, t, end))
             iters += int(stats["iter_count"])
             if t == 0:
                 first_f = f
             u_new, y_new = self._split(x)
             if stats["success"] and np.all(np.isfinite(x)):
                 u_plan, y_plan = u_new, y_new
-            elif t == 0 and self._score(y0, yf, u_new) < self._score(y0, yf, u_plan):
+                if end < T:  # beyond the window, keep the reference's path as the next guess
+                    u_plan[end:], y_plan[end + 1 :] = u0[end:], reference[end + 1 :]
+            elif t == 0 and end == T and self._score(y0, yf, u_new) < self._score(y0, yf, u_plan):
                 u_plan, y_plan = u_new, y_new
             # otherwise keep the previous (shifted) plan: the best controls available
             if not stats["success"] and ok:
@@ -249,7 +295,8 @@ class NonlinearMPC:
             if not np.all(np.isfinite(u_plan[t])):
                 u_plan[t] = 0.0
             applied[t] = u_plan[t]
-            y = np.asarray(s.step(y[None], applied[t][None]))[0]
+            with np.errstate(all="ignore"):
+                y = np.asarray(plant.step(y[None], applied[t][None], t))[0]
             if not np.all(np.isfinite(y)):
                 applied[t:] = 0.0
                 realised[t + 1 :] = np.nan
@@ -257,3 +304,12 @@ class NonlinearMPC:
                 break
             realised[t + 1] = y
         return applied, realised, {"status": status, "success": ok, "iterations": iters, "objective": first_f}
+
+
+def _check_path(x: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
+    """A finite float64 state path of ``shape``; ValueError naming what came otherwise."""
+    x = np.array(x, dtype=np.float64)
+    if x.shape != shape or not np.isfinite(x).all():
+        raise ValueError(f"{name} must be a finite state path of shape {shape}; got shape {x.shape}"
+                         + ("" if x.shape != shape else " with non-finite values"))
+    return x

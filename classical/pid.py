@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from dynamics import ControlSystem, LinearSystem, Plan, Trajectories, energy, target_loss
+from dynamics import ControlSystem, LinearSystem, Plan, Plant, Trajectories, as_plant, energy, target_loss
 
 from ._common import Linearizer, advance, check_data, check_preset, check_seed, check_system, prepare_tasks
 
@@ -83,7 +83,8 @@ class PID:
     Bad input (other gains, a non-positive ``u_limit``, training data with NaN, a python-control
     model in place of a `dynamics.ControlSystem`) raises ``ValueError`` at once.
 
-    ``plan`` runs the loop against ``system`` (the plant): ``Plan.u`` (B, T, M) the applied
+    ``plan`` runs the loop against ``system`` (the plant; ``plan(..., plant=)`` runs it in another,
+    e.g. a `dynamics.Plant` with noise or mismatch): ``Plan.u`` (B, T, M) the applied
     controls, ``y_pred`` (B, T+1, N) the realised trajectory; ``info``: ``status`` per task
     (``"ok"``, ``"saturated"`` when the limit was hit, ``"plant_diverged"``), ``gains``,
     ``solve_seconds``.
@@ -133,9 +134,11 @@ class PID:
             return np.stack([omega**2, kappa * omega**3, 2 * zeta * omega], axis=-1)
         return np.stack([omega, kappa * omega**2, zeta], axis=-1)
 
-    def _loop(self, y0: np.ndarray, yf: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Closed loop for rows ``y0``, ``yf`` (B, N) with per-row gains ``K`` (B, 3)."""
+    def _loop(self, y0: np.ndarray, yf: np.ndarray, K: np.ndarray, plant: Plant | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Closed loop for rows ``y0``, ``yf`` (B, N) with per-row gains ``K`` (B, 3) in ``plant``
+        (default: the system)."""
         s = self.system
+        plant = as_plant(plant, s)
         B, T = y0.shape[0], s.horizon
         lim = self.u_limit if self.u_limit is not None else np.full(s.control_dim, np.inf)
         r = yf[:, self.outputs]
@@ -163,7 +166,7 @@ class PID:
             sat |= saturating
             U[:, t] = u
             q_prev = q
-            y, ok = advance(s, y, u)
+            y, ok = advance(plant, y, u, t)
             alive &= ok
             Y[:, t + 1] = np.where(alive[:, None], y, np.nan)
         return U, Y, np.stack([sat, ~alive], axis=1)
@@ -206,14 +209,16 @@ class PID:
             self.gains = tuple(float(g) for g in self._gains(*(np.asarray([v]) for v in best))[0])
         return self
 
-    def plan(self, y0: Any, yf: Any) -> Plan:
-        """Run the PID loop from each ``y0[b]`` (B, N) towards ``yf[b]`` (B, N) in the plant."""
+    def plan(self, y0: Any, yf: Any, plant: Plant | ControlSystem | None = None) -> Plan:
+        """Run the PID loop from each ``y0[b]`` (B, N) towards ``yf[b]`` (B, N) in the plant
+        (``plant``, default the system; row b is the plant's task b)."""
         y0, yf = prepare_tasks(self.system, y0, yf)
+        plant = as_plant(plant, self.system)
         if self.gains is None:
             raise RuntimeError("PID has no gains: call fit(data) first or pass gains=(Kp, Ki, Kd)")
         start = time.perf_counter()
         K = np.tile(np.asarray(self.gains, dtype=float), (y0.shape[0], 1))
-        U, Y, flags = self._loop(y0, yf, K)
+        U, Y, flags = self._loop(y0, yf, K, plant)
         seconds = time.perf_counter() - start
         status = ["plant_diverged" if dead else ("saturated" if sat else "ok") for sat, dead in flags]
         info = {"status": status, "gains": {"Kp": self.gains[0], "Ki": self.gains[1], "Kd": self.gains[2]}, "solve_seconds": [seconds / y0.shape[0]] * y0.shape[0]}

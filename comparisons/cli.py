@@ -33,7 +33,7 @@ import numpy as np
 
 import dynamics
 
-from . import experiments
+from . import experiments, robustness
 from . import methods as registry
 from .executors import Executor, default_threads, make_executor
 from .harness import check_out, compare, markdown_table
@@ -274,6 +274,20 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p, "runs/swing", RESUME_GRID)
     _budget_arg(p)
 
+    p = sub.add_parser("robustness", help="every controller in perturbed plants: process noise, parameter mismatch, an impulse")
+    _system_args(p, "kuramoto")
+    p.add_argument("--methods", default=",".join(robustness.METHODS),
+                   help=f"comma-separated subset of {', '.join(robustness.METHODS)} (default: all of them)")
+    p.add_argument("--train-size", type=_positive_int, default=None, help="training trajectories (nominal plant)")
+    p.add_argument("--noise", default=",".join(map(str, robustness.NOISE)), metavar="S,S,...",
+                   help="process-noise levels σ, in units of the data's RMS per-interval state change")
+    p.add_argument("--mismatch", default=",".join(map(str, robustness.MISMATCH)), metavar="D,D,...",
+                   help="parameter mismatch δ: the plant's parameters are the model's × (1 + δ)")
+    p.add_argument("--impulse", default=",".join(map(str, robustness.IMPULSE)), metavar="A,A,...",
+                   help="impulse sizes a at step T/2, in units of the data's state standard deviation")
+    _common(p, "runs/robustness")
+    _budget_arg(p)
+
     p = sub.add_parser("report", help="regenerate docs/results: every table beside the paper's numbers")
     p.add_argument("--sections", default=",".join(SECTIONS),
                    help=f"comma-separated subset of {', '.join(SECTIONS)}, or unit names such as main-kuramoto")
@@ -467,6 +481,18 @@ def _dispatch(args: argparse.Namespace, argv: Sequence[str], executor: Executor)
         print(experiments.additions_markdown(table))
         print(f"wrote {out / 'results.json'}")
         return 0
+    if args.command == "robustness":
+        methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+        levels = {k: _levels(getattr(args, k), k) for k in ("noise", "mismatch", "impulse")}
+        if len(seeds) > 1:
+            raise ValueError("robustness runs one seed (its rows share one training); give --seed")
+        _ready(out, executor)
+        table = robustness.robustness(system, out, command, preset=args.preset, seed=seeds[0],
+                                      n_tasks=experiments.TASKS[args.preset] if args.tasks is None else args.tasks,
+                                      train_size=args.train_size, methods=methods, budget=budget, progress=progress, **levels)
+        print(robustness.markdown(table))
+        print(f"wrote {out / 'results.json'}")
+        return 0
     if args.command == "report":
         sections = tuple(x.strip() for x in args.sections.split(",") if x.strip())
         _check_device(args, args.device)
@@ -506,6 +532,17 @@ def _dispatch(args: argparse.Namespace, argv: Sequence[str], executor: Executor)
     print(experiments.grid_markdown(table))
     print(f"wrote {out / 'results.json'}")
     return 0
+
+
+def _levels(text: str, what: str) -> tuple[float, ...]:
+    """``--noise 0.05,0.1``: comma-separated finite numbers ('' for none)."""
+    try:
+        levels = tuple(float(f) for f in text.split(",") if f.strip())
+    except ValueError:
+        raise ValueError(f"--{what} expects comma-separated numbers; got {text!r}") from None
+    for x in levels:
+        robustness.Perturbation(what, x)  # raises ValueError naming the allowed range
+    return levels
 
 
 def _fractions(text: str) -> tuple[float, ...]:

@@ -158,17 +158,19 @@ def grid_markdown(table: dict[str, Any]) -> str:
         "|---|---|" + "---|" * len(methods),
     ]
     for label, row in table["rows"].items():
-        cells = []
-        for m in methods:
-            s = row["methods"].get(m)
-            if s is None:
-                cells.append("")
-            elif s["status"] != "ok":
-                cells.append(s["status"][:60])
-            else:
-                cells.append(f"{fmt(s['target_loss'], s['target_loss_se'])} / {s['energy']:.3g}")
+        cells = [score_cell(row["methods"].get(m)) for m in methods]
         lines.append(f"| {label} | {row['train_size']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def score_cell(s: dict[str, Any] | None) -> str:
+    """A grid cell: ``target loss ± SE / energy``, the status sentence (60 characters) of a
+    method that failed, or '' for a method that did not run."""
+    if s is None:
+        return ""
+    if s["status"] != "ok":
+        return s["status"][:60]
+    return f"{fmt(s['target_loss'], s['target_loss_se'])} / {s['energy']:.3g}"
 
 
 def _metric(table: dict[str, Any], label: str, method: str, key: str = "target_loss") -> float | None:

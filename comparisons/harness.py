@@ -137,6 +137,9 @@ def run_method(
 
     * a method whose training key is there (``sedc-cl`` after ``sedc``: they differ only in
       how they plan) adopts those weights (``adopt``); its ``train_seconds`` are that training's;
+      a composite (``sedc-mpc-learned``: SEDC and a learned MPC) adopts its shared part and fits
+      the rest (``fit_rest``), whose seconds are added; what a composite leaves for others is
+      its ``shared_model()`` (the SEDC model), so ``sedc`` after ``sedc-mpc`` adopts it too;
     * a method whose initial key is there (``sedc-no-gsf`` after ``sedc``; the additions
       experiment's rows that differ only in how they sample) starts from that round-0 copy
       (``fit(data, start_from=…)``) and runs only its own GSF rounds: the same weights it would
@@ -159,6 +162,12 @@ def run_method(
         if key is not None and key in trained:
             donor, train_seconds, shared, sims = trained[key]
             ctrl.adopt(donor)
+            if hasattr(ctrl, "fit_rest"):  # a composite fits the parts the shared training does not hold
+                start = time.perf_counter()
+                with SimulatorAccess(system) as acc:
+                    ctrl.fit_rest(data)
+                access["fit"] = dict(acc.counts)
+                train_seconds += time.perf_counter() - start
         else:
             start = time.perf_counter()
             sims, offset = 0, 0.0
@@ -178,8 +187,8 @@ def run_method(
             access["fit"] = dict(acc.counts)
             sims += acc.counts["simulate"]
             train_seconds = offset + time.perf_counter() - start
-            if key is not None:
-                trained[key] = (ctrl, train_seconds, name, sims)
+            if key is not None:  # a composite shares its trained part (`shared_model`)
+                trained[key] = (ctrl.shared_model() if hasattr(ctrl, "shared_model") else ctrl, train_seconds, name, sims)
         start = time.perf_counter()
         with SimulatorAccess(system) as acc:
             plan = ctrl.plan(y0, yf)

@@ -56,6 +56,20 @@ def _diffusion_method(name: str) -> Method:
                   (lambda system: True), "diffusion")
 
 
+def _hybrid_methods() -> dict[str, Method]:
+    import classical
+
+    from .hybrid import FORMS, SEDCMPC
+
+    def factory(system: dynamics.ControlSystem, preset: str, seed: int, budget: dict[str, Any] | None = None,
+                _form: tuple[str, Any] = ("true", "auto")) -> Any:
+        return SEDCMPC(system, model=_form[0], window=_form[1], preset=preset, seed=seed, budget=budget)
+
+    return {name: Method(name, (lambda system, preset, seed, budget=None, _f=form: factory(system, preset, seed, budget, _f)),
+                         (lambda system, _f=form: classical.applicable("nmpc" if _f[0] == "true" else "learned-mpc", system)), "hybrid")
+            for name, form in FORMS.items()}
+
+
 def lookup(name: str) -> Method | None:
     """The method ``name``: a registered one, or a composed SEDC name such as
     ``sedc-paper+inverse+guidance`` (`sedc.from_name`); None if unknown."""
@@ -68,10 +82,12 @@ def lookup(name: str) -> Method | None:
 
 
 def registry() -> dict[str, Method]:
-    """Every known method by CLI name: SEDC and its variants first, then the classical ones."""
+    """Every known method by CLI name: SEDC and its variants first, then the classical ones,
+    then SEDC warm-starting MPC (`comparisons.hybrid`)."""
     methods: dict[str, Method] = {}
     methods.update(_sedc_methods())
     methods.update(_classical_methods())
+    methods.update(_hybrid_methods())  # sedc-mpc: SEDC's plan warm-starting MPC (comparisons.hybrid)
     methods.update(_EXTRA)
     return methods
 
@@ -155,6 +171,6 @@ def build(name: str, system: dynamics.ControlSystem, preset: str = "cpu", seed: 
     method = lookup(name)
     if method is None:
         raise ValueError(f"unknown method {name!r}; expected one of {', '.join(registry())}")
-    if budget and method.family == "diffusion":
+    if budget and method.family in ("diffusion", "hybrid"):
         return method.factory(system, preset, seed, budget=budget)
     return method.factory(system, preset, seed)

@@ -28,8 +28,10 @@ oracle (`MAIN_METHODS`; `LEFT_OUT` drops the NMPC from swing39's at preset cpu);
 variants appear in the ablation. `TASKS` may give a unit fewer tasks than the preset's (the
 burgers oracle takes minutes per task), and `BUDGETS` shortens its diffusion methods' training
 (`REDUCED`, `LEAN`, `LINEAR`); the page names each unit's tasks and budget, and its command
-reproduces them (``--budget FIELD=VALUE``). At preset cpu these are sized so that the whole
-report takes under three hours on a two-core laptop CPU with ``--units-at-once 2``.
+reproduces them (``--budget FIELD=VALUE``). At preset cpu these are sized so that the report
+without its robustness units takes under three hours on a two-core laptop CPU with
+``--units-at-once 2``; the robustness units (full preset cpu, no reduced budget) add about
+77 core-minutes.
 """
 
 from __future__ import annotations
@@ -53,15 +55,17 @@ import dynamics
 from dynamics.data import atomic_write
 from dynamics.metrics import evaluate
 
-from . import experiments, paper
+from . import experiments, paper, robustness
 from . import methods as registry
 from .executors import Executor, LocalExecutor, Task, describe_exception, node_name
 from .harness import compare, fmt, markdown_table, write_json, write_text
 
-SECTIONS = ("main", "additions", "sweep", "ablate", "dmd-gamma", "dmd-order", "rank-deficient", "nonaffine", "noise", "linear-check")
+SECTIONS = ("main", "additions", "sweep", "ablate", "dmd-gamma", "dmd-order", "rank-deficient", "nonaffine", "noise", "linear-check",
+            "robustness")
 MAIN_SYSTEMS = ("pendulum", "kuramoto", "burgers", "swing39")
 ABLATE_SYSTEMS = ("burgers", "kuramoto", "pendulum")
 NOISE_SYSTEMS = ("kuramoto", "burgers")
+ROBUSTNESS_SYSTEMS = ("kuramoto", "pendulum")
 #: Systems of the additions experiment (sedc-paper to sedc, one addition at a time).
 ADDITIONS_SYSTEMS = ("kuramoto", "pendulum", "swing39", "burgers")
 #: Methods of the main comparison: the paper's main table; SEDC's closed-loop execution (the
@@ -396,6 +400,20 @@ def _additions_unit(name: str) -> Unit:
     return Unit(unit, "additions", run, lambda t: experiments.additions_markdown(t), findings)
 
 
+def _robustness_unit(name: str) -> Unit:
+    unit = f"robustness-{name}"
+
+    def run(ctx: Context) -> dict[str, Any]:
+        cmd = f"python -m comparisons robustness --system {name} {ctx.common(unit)}"
+        return robustness.robustness(dynamics.make(name), ctx.out / unit, cmd, preset=ctx.preset, seed=ctx.seeds[0],
+                                     n_tasks=ctx.tasks(unit), budget=ctx.budget(unit), progress=ctx.progress)
+
+    def render(table: dict[str, Any]) -> str:
+        return robustness.markdown(table) + f"\n![target loss against perturbation size]({unit}/robustness.png)\n"
+
+    return Unit(unit, "robustness", run, render, robustness.findings)
+
+
 def _sweep_run(ctx: Context) -> dict[str, Any]:
     return experiments.sweep(dynamics.make("kuramoto"), ["sedc"], ctx.out / "sweep",
                              f"python -m comparisons sweep --system kuramoto {ctx.common('sweep')}", **ctx.kw("sweep"))
@@ -485,9 +503,11 @@ UNITS: tuple[Unit, ...] = (
     _dsd_unit("nonaffine", "nonaffine_mimo"),
     *(_noise_unit(n) for n in NOISE_SYSTEMS),
     Unit("linear-check", "linear-check", _linear_run, _linear_render),
+    *(_robustness_unit(n) for n in ROBUSTNESS_SYSTEMS),
 )
 SECTION_TITLES = {"main": "## Main comparison", "additions": "## SEDC as published, then the toolkit's additions one at a time",
-                  "ablate": "## Ablation", "noise": "## Observation noise on training states"}
+                  "ablate": "## Ablation", "noise": "## Observation noise on training states",
+                  "robustness": "## Robustness: process noise, parameter mismatch and an impulse in the plant"}
 
 
 def select_units(names: tuple[str, ...]) -> list[Unit]:

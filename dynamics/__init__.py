@@ -29,6 +29,7 @@ from .metrics import energy, evaluate, target_loss
 from .nonaffine import NonaffineMIMO
 from .oscillator import CubicOscillator, LinearOscillator, PolynomialOscillator, QuadraticOscillator
 from .pendulum import Pendulum
+from .plant import Plant, as_plant
 from .swing39 import Swing39
 
 _REGISTRY: dict[str, Callable[..., ControlSystem]] = {
@@ -137,7 +138,7 @@ def make(name: str, **params: Any) -> ControlSystem:
 
 __all__ = [
     "Burgers", "ControlSystem", "Controller", "CubicOscillator", "Kuramoto", "LinearOscillator",
-    "LinearSystem", "NonaffineMIMO", "Pendulum", "Plan", "PolynomialOscillator",
+    "LinearSystem", "NonaffineMIMO", "Pendulum", "Plan", "Plant", "PolynomialOscillator",
     "QuadraticOscillator", "RankDeficient", "Swing39", "Trajectories", "cache_dir", "energy",
-    "evaluate", "load_factory", "make", "names", "ops", "parameters", "target_loss",
+    "as_plant", "evaluate", "load_factory", "make", "names", "ops", "parameters", "target_loss",
 ]

@@ -4,7 +4,9 @@ Shared by `sedc.SEDC` (open- and closed-loop execution) and `sedc.RDM` (step-by-
 with replanning), so that both check tasks, cost plans and treat a diverging plant the same way.
 
 Closed loop (DESIGN section 5): at each step the controller measures the plant's state
-``y_t``, applies ``u_t`` and the plant advances, ``y_{t+1} = plant.step(y_t, u_t)``. A task whose
+``y_t``, applies ``u_t`` and the plant advances, ``y_{t+1} = plant.step(y_t, u_t, t)`` (a
+`dynamics.Plant`: the model's system, or a perturbed copy with noise, mismatch or an impulse,
+indexed by task and step). A task whose
 control or next state is non-finite gets a status sentence; its state is frozen at the last
 finite value and its later controls are 0 (the control that made it diverge is kept, so a
 re-simulation of the applied controls diverges as the plant did).
@@ -77,13 +79,14 @@ class ClosedLoop:
 
     Parameters
     ----------
-    plant : dynamics.ControlSystem
+    plant : dynamics.Plant | dynamics.ControlSystem
+        Row ``b`` of the batch is task ``b`` of the plant (its noise and impulse).
     y0 : (B, N) array
         Measured start states.
     """
 
-    def __init__(self, plant: dynamics.ControlSystem, y0: np.ndarray) -> None:
-        self.plant = plant
+    def __init__(self, plant: dynamics.Plant | dynamics.ControlSystem, y0: np.ndarray) -> None:
+        self.plant = plant if isinstance(plant, dynamics.Plant) else dynamics.Plant(plant)
         self.y = np.array(y0, dtype=np.float64)
         self.states, self.controls = [self.y.copy()], []
         self.status = ["ok"] * len(y0)
@@ -100,7 +103,7 @@ class ClosedLoop:
         moving = self.live.copy()
         if moving.any():
             with np.errstate(all="ignore"):
-                y_new[moving] = self.plant.step(self.y[moving], u_t[moving])
+                y_new[moving] = self.plant.step(self.y[moving], u_t[moving], t, np.flatnonzero(moving))
         for b in np.flatnonzero(moving & ~np.isfinite(y_new).all(axis=1)):
             self.status[b], self.live[b] = f"diverged: the plant state became non-finite at step {t + 1}", False
             y_new[b] = self.y[b]  # frozen at its last finite state

@@ -524,7 +524,7 @@ class SEDC:
         return self._open_loop_controls(x, self._state_plan(x, y0, yf))
 
     def plan(self, y0: Any, yf: Any, execution: str | None = None, guidance_scale: float | None = None,
-             seed: int | None = None) -> Plan:
+             seed: int | None = None, plant: dynamics.Plant | dynamics.ControlSystem | None = None) -> Plan:
         """Controls steering each ``y0[b]`` to ``yf[b]`` over the horizon.
 
         Parameters
@@ -538,6 +538,10 @@ class SEDC:
         seed : int | None
             Seed of the sampling noise (default: derived from the model seed, so a call is
             reproducible regardless of earlier calls).
+        plant : dynamics.Plant | dynamics.ControlSystem | None
+            What closed-loop execution runs in (default: the system the model was built
+            with; same N, M, T). A `dynamics.Plant` adds noise, mismatch or an impulse; row b
+            of the batch is its task b. Open loop ignores it.
 
         Returns
         -------
@@ -557,6 +561,7 @@ class SEDC:
         if not self.fitted:
             raise ValueError("SEDC.plan needs a trained model: call fit(data) or SEDC.load(folder) first")
         execution = check_execution(execution if execution is not None else self.config.execution)
+        plant = dynamics.as_plant(plant, self.system) if execution == "closed-loop" else None
         if execution == "closed-loop" and not self.config.dsd:
             raise ValueError("closed-loop execution tracks the state plan with the inverse model and needs dsd=True")
         lam = self.config.guidance_scale if guidance_scale is None else float(guidance_scale)
@@ -577,7 +582,7 @@ class SEDC:
         if execution == "open-loop":
             u = self._open_loop_controls(x, self._state_plan(x, y0s, yfs))
         else:
-            loop = ClosedLoop(self.system, y0)
+            loop = ClosedLoop(plant, y0)
             with torch.no_grad():
                 for t in range(self.T):
                     a = torch.as_tensor(loop.y, dtype=torch.float32, device=self.device)

@@ -314,7 +314,7 @@ class RDM(SEDC):
         return torch.cat(out)
 
     def plan(self, y0: Any, yf: Any, guidance_scale: float | None = None, seed: int | None = None,
-             plant: dynamics.ControlSystem | None = None) -> Plan:
+             plant: dynamics.Plant | dynamics.ControlSystem | None = None) -> Plan:
         """Execute a decision-diffuser plan step by step with likelihood-triggered replanning.
 
         Parameters
@@ -325,8 +325,9 @@ class RDM(SEDC):
             Overrides the configured energy-guidance λ for this call (every sampling).
         seed : int | None
             Seed of the sampling noise (default: derived from the model seed).
-        plant : dynamics.ControlSystem | None
-            The system executed (default: the one the model was built with); same N, M, T.
+        plant : dynamics.Plant | dynamics.ControlSystem | None
+            What the plan executes in (default: the system the model was built with); same N,
+            M, T. A `dynamics.Plant` adds noise, mismatch or an impulse; row b is its task b.
 
         Returns
         -------
@@ -347,9 +348,7 @@ class RDM(SEDC):
         lam = self.config.guidance_scale if guidance_scale is None else float(guidance_scale)
         if not lam >= 0 or not np.isfinite(lam):
             raise ValueError(f"guidance_scale must be a finite number >= 0; got {guidance_scale!r}")
-        plant = self.system if plant is None else plant
-        if not isinstance(plant, dynamics.ControlSystem) or (plant.state_dim, plant.control_dim, plant.horizon) != (self.N, self.M, self.T):
-            raise ValueError(f"plant must be a dynamics.ControlSystem with (N, M, T) = {(self.N, self.M, self.T)}; got {plant!r}")
+        plant = dynamics.as_plant(plant, self.system)
         y0, yf = check_tasks(self.system, y0, yf)
         B, T = y0.shape[0], self.T
         seed = self.seed + 1 if seed is None else int(seed)

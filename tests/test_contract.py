@@ -16,6 +16,7 @@ import torch
 import classical
 import dynamics
 import sedc
+from comparisons import methods
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,14 @@ CONTROLLERS: list[Entry] = [
               slow_on=tuple(n for n in dynamics.names() if name != "sedc" and n not in ("kuramoto", "rank_deficient"))
               + (("burgers", "pendulum") if name == "sedc" else ()))
         for name in sedc.names()  # every METHODS configuration and the PEERS
+    ],
+    # SEDC's plan warm-starting MPC (comparisons.hybrid): on the oscillator by default, the
+    # rest with -m slow (the parts are SEDC's and the MPCs' own, under contract above)
+    *[
+        Entry(name, (lambda system, seed, _n=name: methods.build(_n, system, "smoke", seed)),
+              (lambda system, _n=name: methods.lookup(_n).applies(system)),
+              slow_on=tuple(n for n in dynamics.names() if n != "oscillator"))
+        for name in ("sedc-mpc", "sedc-mpc-full", "sedc-mpc-learned")
     ],
     Entry(
         "data-driven-min-energy",
