@@ -5,13 +5,17 @@ For each system named: one `sedc` model at preset cpu without GSF (so both forms
 same weights; ``--steps`` shortens the initial training and the inverse model's steps), then 50
 tasks planned open and closed loop with ``guidance_final_method="fista",
 guidance_final_only=False`` (the earlier form), with ``"lbfgs", True`` (preset cpu's) and with
-``"lbfgs", False`` (L-BFGS after guided denoising: which of the two changes does what). Prints
+``"lbfgs", False`` (L-BFGS after guided denoising: which of the two changes does what), and
+with ``--lbfgs-steps 16,32`` preset cpu's form with the L-BFGS iterations capped there (in
+place of ``guidance_final_steps``: a minimisation stopped earlier, a candidate for systems
+where converging it costs target loss). Prints
 the planning seconds and the mean target loss and energy (± standard error, re-simulated by
 `dynamics.evaluate`) of each form, and the two-sided Wilcoxon signed-rank p of the per-task
 differences of each form against the earlier one. On a system where final steps
 do not apply (`SEDC.final_guidance_steps` is None: burgers) both forms are the same planner.
 
     python bench/final_steps.py nonaffine_mimo swing39 rank_deficient --steps 1000
+    python bench/final_steps.py swing39 --steps 1000 --lbfgs-steps 8,32,48,64,96
 """
 
 from __future__ import annotations
@@ -43,8 +47,14 @@ def _mean_se(x: np.ndarray) -> str:
     return f"{x.mean():.3e} ± {x.std(ddof=1) / np.sqrt(len(x)):.1e}"
 
 
+def forms(lbfgs_steps: list[int]) -> dict[str, dict[str, object]]:
+    """`FORMS`, then preset cpu's form with each of ``lbfgs_steps`` L-BFGS iterations."""
+    return {**FORMS, **{f"lbfgs, final only, {n} steps": dict(guidance_final_method="lbfgs", guidance_final_only=True,
+                                                              guidance_final_steps=n) for n in lbfgs_steps}}
+
+
 def run(name: str, args: argparse.Namespace) -> None:
-    """Train one model on ``name`` and print both forms' figures side by side."""
+    """Train one model on ``name`` and print every form's figures side by side."""
     system = dynamics.make(name)
     budget = {} if args.steps is None else dict(train_steps=args.steps, inverse_steps=args.steps)
     t0 = time.perf_counter()
@@ -55,17 +65,18 @@ def run(name: str, args: argparse.Namespace) -> None:
     y0, yf = system.tasks(args.tasks, seed=args.seed)
     base = model.config
     scores: dict[tuple[str, str], dict[str, np.ndarray]] = {}
+    table = forms(args.lbfgs_steps)
     for execution in ("open-loop", "closed-loop"):
-        for form, fields in FORMS.items():
+        for form, fields in table.items():
             model.config = dataclasses.replace(base, **fields)
             t1 = time.perf_counter()
             plan = model.plan(y0, yf, execution=execution)
             seconds = time.perf_counter() - t1
             ev = dynamics.evaluate(system, y0, yf, plan.u)
             scores[execution, form] = {k: np.asarray(ev[k], dtype=float) for k in ("target_loss", "energy")}
-            print(f"  {execution:11s} {form:17s} {seconds:6.1f} s  target loss {_mean_se(scores[execution, form]['target_loss'])}"
+            print(f"  {execution:11s} {form:29s} {seconds:6.1f} s  target loss {_mean_se(scores[execution, form]['target_loss'])}"
                   f"  energy {_mean_se(scores[execution, form]['energy'])}", flush=True)
-        first, *others = FORMS
+        first, *others = table
         a = scores[execution, first]
         for form in others:
             b = scores[execution, form]
@@ -83,6 +94,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--tasks", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--lbfgs-steps", type=lambda t: [int(x) for x in t.split(",") if x], default=[],
+                   help="comma-separated L-BFGS iteration caps to add as forms (e.g. 8,32)")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     for name in args.systems:
