@@ -93,6 +93,15 @@ def prepare_controls(system: ControlSystem, u: Any, batch: int, name: str = "u_i
     return u
 
 
+def prepare_path(x: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
+    """A finite float64 state path of ``shape``; ValueError naming what came otherwise."""
+    x = np.array(x, dtype=np.float64)
+    if x.shape != shape or not np.isfinite(x).all():
+        raise ValueError(f"{name} must be a finite state path of shape {shape}; got shape {x.shape}"
+                         + ("" if x.shape != shape else " with non-finite values"))
+    return x
+
+
 def advance(plant: Plant, y: np.ndarray, u: np.ndarray, t: int, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Interval ``t`` of the plant for rows ``y`` (B, N) under ``u`` (B, M); ``rows`` names the
     plant's tasks (default: all, in order; `dynamics.Plant`).

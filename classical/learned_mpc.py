@@ -12,7 +12,7 @@ from torch import nn
 
 from dynamics import ControlSystem, Plan, Plant, Trajectories, as_plant
 
-from ._common import advance, check_data, check_preset, check_seed, check_system, prepare_controls, prepare_tasks
+from ._common import advance, check_data, check_preset, check_seed, check_system, prepare_controls, prepare_path, prepare_tasks
 
 #: Preset sizes: hidden width, training-epoch cap, L-BFGS iterations (first solve, replans),
 #: replanning period as a fraction of the horizon.
@@ -222,12 +222,11 @@ class LearnedMPC:
         ``reference`` (B, T+1, N): the path a ``window``-ed solve ends on (needed with ``window``)."""
         y0, yf = prepare_tasks(self.system, y0, yf)
         plant = as_plant(plant, self.system)
-        B0, T0, N0 = y0.shape[0], self.system.horizon, self.system.state_dim
+        shape = (y0.shape[0], self.system.horizon + 1, self.system.state_dim)
         if self.window is not None:
-            reference = np.array(reference if reference is not None else np.nan, dtype=np.float64)
-            if reference.shape != (B0, T0 + 1, N0) or not np.isfinite(reference).all():
-                raise ValueError(f"window={self.window} needs plan(..., reference=) with a finite state path of shape "
-                                 f"{(B0, T0 + 1, N0)}; got shape {reference.shape}")
+            if reference is None:
+                raise ValueError(f"window={self.window} needs plan(..., reference=) with a state path of shape {shape}")
+            reference = prepare_path(reference, shape, "reference")
         elif reference is not None:
             raise ValueError("reference needs window=H (the intervals a solve covers before it)")
         if self.model is None:

@@ -10,7 +10,7 @@ import numpy as np
 
 from dynamics import ControlSystem, Plan, Plant, Trajectories, as_plant, energy, target_loss
 
-from ._common import check_preset, check_seed, check_system, prepare_controls, prepare_tasks
+from ._common import check_preset, check_seed, check_system, prepare_controls, prepare_path, prepare_tasks
 
 #: IPOPT iteration cap per solve for each preset: SX models (ODE cards), MX models (burgers).
 MAX_ITER = {"smoke": 30, "cpu": 300, "paper": 3000}
@@ -218,11 +218,11 @@ class NonlinearMPC:
         if y_init is not None:
             if u_init is None:
                 raise ValueError("y_init needs u_init (the states of the controls it guesses)")
-            y_init = _check_path(y_init, (B, T + 1, N), "y_init")
+            y_init = prepare_path(y_init, (B, T + 1, N), "y_init")
         if self.window is not None:
             if reference is None:
                 raise ValueError(f"window={self.window} needs plan(..., reference=) with a state path of shape {(B, T + 1, N)}")
-            reference = _check_path(reference, (B, T + 1, N), "reference")
+            reference = prepare_path(reference, (B, T + 1, N), "reference")
         elif reference is not None:
             raise ValueError("reference needs window=H (the intervals a re-solve covers before it)")
         plant = as_plant(plant, s)
@@ -305,11 +305,3 @@ class NonlinearMPC:
             realised[t + 1] = y
         return applied, realised, {"status": status, "success": ok, "iterations": iters, "objective": first_f}
 
-
-def _check_path(x: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
-    """A finite float64 state path of ``shape``; ValueError naming what came otherwise."""
-    x = np.array(x, dtype=np.float64)
-    if x.shape != shape or not np.isfinite(x).all():
-        raise ValueError(f"{name} must be a finite state path of shape {shape}; got shape {x.shape}"
-                         + ("" if x.shape != shape else " with non-finite values"))
-    return x

@@ -56,7 +56,7 @@ from dynamics.metrics import energy, target_loss
 from . import methods as registry
 from .experiments import score_cell
 from .harness import _se, check_out, write_json, write_text
-from .hybrid import SEDCMPC
+from .hybrid import SEDCMPC, default_window
 
 METHODS: tuple[str, ...] = ("sedc", "sedc-cl", "rdm", "decision-diffuser-cl", "pid", "nmpc", "learned-mpc",
                             "sedc-mpc", "sedc-mpc-full", "sedc-mpc-learned")
@@ -196,14 +196,11 @@ class Controllers:
             self.train_seconds[b] = time.perf_counter() - start
         if "sedc-mpc" in self.methods or "sedc-mpc-full" in self.methods or "sedc-mpc-learned" in self.methods:
             s, m = self.system, self.parts["sedc"]
-            import classical
-
             self.hybrids = {
-                "sedc-mpc": lambda: SEDCMPC(s, "true", "auto", self.preset, self.seed, planner=m,
-                                            mpc=classical.NonlinearMPC(s, mode="receding", preset=self.preset, seed=self.seed, window=_window(s))),
+                "sedc-mpc": lambda: SEDCMPC(s, "true", "auto", self.preset, self.seed, planner=m),
                 "sedc-mpc-full": lambda: SEDCMPC(s, "true", None, self.preset, self.seed, planner=m),
                 "sedc-mpc-learned": lambda: SEDCMPC(s, "learned", "auto", self.preset, self.seed, planner=m,
-                                                    mpc=_windowed(self.parts["learned-mpc"], _window(s))),
+                                                    mpc=_windowed(self.parts["learned-mpc"], default_window(s))),
             }
 
     def open_loop(self, y0: np.ndarray, yf: np.ndarray) -> tuple[Any, float]:
@@ -232,12 +229,6 @@ class Controllers:
         else:
             q = part.plan(y0, yf, plant=plant)
         return q, time.perf_counter() - start
-
-
-def _window(system: dynamics.ControlSystem) -> int:
-    from .hybrid import default_window
-
-    return default_window(system)
 
 
 def _windowed(fitted: Any, window: int) -> Any:
