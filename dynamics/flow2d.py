@@ -1,0 +1,172 @@
+"""A batched, differentiable 2-D incompressible Navier–Stokes solver on a periodic box (torch).
+
+The building block of the jellyfish card: velocity ``(u, v)`` on an ``ny × nx`` cell-centred
+grid of the box ``[0, Lx) × [0, Ly)``, periodic in both directions, advanced by operator
+splitting over one time step ``h``:
+
+1. **advection**, semi-Lagrangian: every grid value is taken from its departure point
+   ``x − h·u(x)`` by periodic bilinear interpolation, with MacCormack's error compensation
+   (`PeriodicGrid.advect`; stable at any step, second order at smooth fields);
+2. **diffusion**, exact per Fourier mode: ``û ← exp(−ν h |k|²) û``;
+3. **forcing** by Brinkman penalisation of a body with mask ``χ ∈ [0, 1]`` moving at
+   ``u_b``: the implicit step of ``∂u/∂t = −χ (u − u_b) / η``,
+   ``u ← (u + (h/η) χ u_b) / (1 + (h/η) χ)``;
+4. **projection** onto divergence-free fields by the Leray projector in Fourier space,
+   ``û ← û − k (k·û) / |k|²`` (the mean flow, ``k = 0``, is kept; on an even grid the Nyquist
+   wavenumber of the first derivatives is 0, as a real field's Nyquist mode has none); the pressure that does it is
+   ``p̂ = −i (k·û*) / (h |k|²)``, ``û*`` the field before the projection (``∇p = −(u − u*) / h``).
+
+Everything is a torch operation on (B, ny, nx) tensors, so one call advances a batch of flows
+and gradients pass through the whole step (to the body velocity, the mask and the initial
+field). float64 by default, as the rest of the toolkit. The splitting is first order in the
+step ``h`` (tests/test_flow2d.py: the Taylor–Green vortex's error halves with ``h``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+
+class PeriodicGrid:
+    """Cell-centred grid of a periodic box and its Fourier wavenumbers.
+
+    Parameters
+    ----------
+    nx, ny : int
+        Cells in x and y (each at least 4).
+    lx, ly : float
+        Box lengths; cell sizes ``dx = lx / nx``, ``dy = ly / ny``; cell centres at
+        ``(i + 1/2) dx``, ``(j + 1/2) dy``.
+    dtype, device : torch dtype and device of every tensor made here.
+    """
+
+    def __init__(self, nx: int, ny: int, lx: float = 1.0, ly: float = 1.0, dtype: torch.dtype = torch.float64,
+                 device: str | torch.device = "cpu") -> None:
+        for name, n in (("nx", nx), ("ny", ny)):
+            if isinstance(n, bool) or not isinstance(n, int) or n < 4:
+                raise ValueError(f"{name} must be an int >= 4; got {n!r}")
+        for name, length in (("lx", lx), ("ly", ly)):
+            if not (isinstance(length, (int, float)) and math.isfinite(length) and length > 0):
+                raise ValueError(f"{name} must be a positive finite number; got {length!r}")
+        self.nx, self.ny, self.lx, self.ly = nx, ny, float(lx), float(ly)
+        self.dx, self.dy = self.lx / nx, self.ly / ny
+        self.dtype, self.device = dtype, torch.device(device)
+        x = (torch.arange(nx, dtype=dtype, device=self.device) + 0.5) * self.dx
+        y = (torch.arange(ny, dtype=dtype, device=self.device) + 0.5) * self.dy
+        self.y, self.x = torch.meshgrid(y, x, indexing="ij")  # (ny, nx) each
+        kx = 2 * math.pi * torch.fft.fftfreq(nx, d=self.dx, dtype=dtype, device=self.device)
+        ky = 2 * math.pi * torch.fft.fftfreq(ny, d=self.dy, dtype=dtype, device=self.device)
+        self.ky, self.kx = torch.meshgrid(ky, kx, indexing="ij")
+        self.k2 = self.kx**2 + self.ky**2  # the Laplacian's symbol (diffusion)
+        # first derivatives: the Nyquist wavenumber of an even grid is set to 0, as a real field's
+        # Nyquist mode has no real derivative; divergence, vorticity and projection share it
+        self.dkx = torch.where(torch.abs(self.kx) >= math.pi / self.dx - 1e-9, torch.zeros_like(self.kx), self.kx) if nx % 2 == 0 else self.kx
+        self.dky = torch.where(torch.abs(self.ky) >= math.pi / self.dy - 1e-9, torch.zeros_like(self.ky), self.ky) if ny % 2 == 0 else self.ky
+        self._dk2 = self.dkx**2 + self.dky**2
+        self._dk2_safe = torch.where(self._dk2 > 0, self._dk2, torch.ones_like(self._dk2))
+
+    def divergence(self, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """Spectral divergence ``∂u/∂x + ∂v/∂y`` of (B, ny, nx) fields, (B, ny, nx)."""
+        uh, vh = torch.fft.fft2(u), torch.fft.fft2(v)
+        return torch.fft.ifft2(1j * (self.dkx * uh + self.dky * vh)).real
+
+    def vorticity(self, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """Spectral vorticity ``∂v/∂x − ∂u/∂y``, (B, ny, nx)."""
+        uh, vh = torch.fft.fft2(u), torch.fft.fft2(v)
+        return torch.fft.ifft2(1j * (self.dkx * vh - self.dky * uh)).real
+
+    def project(self, u: torch.Tensor, v: torch.Tensor, h: float | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Leray projection of ``(u, v)`` (B, ny, nx): the divergence-free part, with the mean
+        flow kept; with ``h`` also the pressure ``p`` (zero mean) with ``∇p = −(u_new − u)/h``."""
+        uh, vh = torch.fft.fft2(u), torch.fft.fft2(v)
+        kdotu = self.dkx * uh + self.dky * vh
+        phi = kdotu / self._dk2_safe
+        phi = torch.where(self._dk2 > 0, phi, torch.zeros_like(phi))
+        un = torch.fft.ifft2(uh - self.dkx * phi).real
+        vn = torch.fft.ifft2(vh - self.dky * phi).real
+        p = None if h is None else torch.fft.ifft2(-1j * phi / h).real
+        return un, vn, p
+
+    def diffuse(self, f: torch.Tensor, nu: float, h: float) -> torch.Tensor:
+        """``∂f/∂t = ν ∇²f`` over ``h``, exactly per Fourier mode: ``f̂ ← exp(−ν h |k|²) f̂``."""
+        return torch.fft.ifft2(torch.fft.fft2(f) * torch.exp(-nu * h * self.k2)).real
+
+    def sample(self, f: torch.Tensor, xq: torch.Tensor, yq: torch.Tensor) -> torch.Tensor:
+        """Periodic bilinear interpolation of ``f`` (B, ny, nx) at points ``(xq, yq)`` (B, ny, nx)
+        in box coordinates; differentiable in ``f`` and in the points."""
+        B = f.shape[0]
+        gx = xq / self.dx - 0.5  # fractional cell index
+        gy = yq / self.dy - 0.5
+        x0, y0 = torch.floor(gx), torch.floor(gy)
+        tx, ty = gx - x0, gy - y0
+        i0 = torch.remainder(x0.long(), self.nx)
+        j0 = torch.remainder(y0.long(), self.ny)
+        i1, j1 = torch.remainder(i0 + 1, self.nx), torch.remainder(j0 + 1, self.ny)
+        flat = f.reshape(B, -1)
+
+        def at(j: torch.Tensor, i: torch.Tensor) -> torch.Tensor:
+            return torch.gather(flat, 1, (j * self.nx + i).reshape(B, -1)).reshape(f.shape)
+
+        return ((1 - ty) * ((1 - tx) * at(j0, i0) + tx * at(j0, i1))
+                + ty * ((1 - tx) * at(j1, i0) + tx * at(j1, i1)))
+
+    def advect(self, fields: tuple[torch.Tensor, ...], u: torch.Tensor, v: torch.Tensor, h: float,
+               scheme: str = "maccormack") -> tuple[torch.Tensor, ...]:
+        """Semi-Lagrangian advection of ``fields`` by the velocity ``(u, v)`` over ``h``.
+
+        ``scheme="linear"``: each value is taken from the departure point ``x − h u(x)``
+        (operator ``A``); its interpolation acts as a numerical viscosity of about
+        ``|u| dx / 2``, first order in the grid spacing. ``"maccormack"`` (default; Selle et al.
+        2008): ``f̃ = A f``, then ``f ← f̃ + (f − Ā f̃) / 2`` with ``Ā`` the backward step,
+        which cancels the leading interpolation error (second order), limited to the range of
+        the four values ``A`` interpolated from, so that it creates no new extrema."""
+        if scheme not in ("linear", "maccormack"):
+            raise ValueError(f"scheme must be 'linear' or 'maccormack'; got {scheme!r}")
+        xq, yq = self.x - h * u, self.y - h * v
+        fwd = tuple(self.sample(f, xq, yq) for f in fields)
+        if scheme == "linear":
+            return fwd
+        xb, yb = self.x + h * u, self.y + h * v
+        out = []
+        for f, g in zip(fields, fwd):
+            corrected = g + 0.5 * (f - self.sample(g, xb, yb))
+            lo, hi = self._neighbour_range(f, xq, yq)
+            out.append(torch.minimum(torch.maximum(corrected, lo), hi))
+        return tuple(out)
+
+    def _neighbour_range(self, f: torch.Tensor, xq: torch.Tensor, yq: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Min and max of the four grid values around each point ``(xq, yq)``."""
+        B = f.shape[0]
+        i0 = torch.remainder(torch.floor(xq / self.dx - 0.5).long(), self.nx)
+        j0 = torch.remainder(torch.floor(yq / self.dy - 0.5).long(), self.ny)
+        i1, j1 = torch.remainder(i0 + 1, self.nx), torch.remainder(j0 + 1, self.ny)
+        flat = f.reshape(B, -1)
+        vals = torch.stack([torch.gather(flat, 1, (j * self.nx + i).reshape(B, -1)).reshape(f.shape)
+                            for j, i in ((j0, i0), (j0, i1), (j1, i0), (j1, i1))])
+        return vals.min(0).values, vals.max(0).values
+
+
+def penalize(u: torch.Tensor, v: torch.Tensor, chi: torch.Tensor, ub: torch.Tensor, vb: torch.Tensor, h: float,
+             eta: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Implicit Brinkman step: ``u ← (u + (h/η) χ u_b) / (1 + (h/η) χ)`` for each component;
+    ``χ`` (B, ny, nx) the body mask in [0, 1], ``(u_b, v_b)`` the body's velocity field."""
+    if not eta > 0:
+        raise ValueError(f"eta must be positive; got {eta!r}")
+    a = (h / eta) * chi
+    return (u + a * ub) / (1 + a), (v + a * vb) / (1 + a)
+
+
+def step(grid: PeriodicGrid, u: torch.Tensor, v: torch.Tensor, nu: float, h: float,
+         chi: torch.Tensor | None = None, ub: torch.Tensor | None = None, vb: torch.Tensor | None = None,
+         eta: float = 1e-4) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One split step (module docstring) of ``(u, v)`` (B, ny, nx); returns ``(u, v, p)`` after
+    it, ``p`` the projection's pressure. ``chi``, ``ub``, ``vb``: the body (None: no body)."""
+    u, v = grid.advect((u, v), u, v, h)
+    u, v = grid.diffuse(u, nu, h), grid.diffuse(v, nu, h)
+    if chi is not None:
+        zero = torch.zeros_like(u)
+        u, v = penalize(u, v, chi, zero if ub is None else ub, zero if vb is None else vb, h, eta)
+    return grid.project(u, v, h)
