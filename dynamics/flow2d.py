@@ -170,3 +170,78 @@ def step(grid: PeriodicGrid, u: torch.Tensor, v: torch.Tensor, nu: float, h: flo
         zero = torch.zeros_like(u)
         u, v = penalize(u, v, chi, zero if ub is None else ub, zero if vb is None else vb, h, eta)
     return grid.project(u, v, h)
+
+
+class TwoWingBody:
+    """The jellyfish's body: two mirror-image ellipse wings hinged at one point.
+
+    Wing ``s ∈ {+1, −1}`` (upper, lower) is an ellipse of length ``length`` and thickness
+    ``thickness`` whose major axis runs from the hinge ``(xh, yh)`` at angle ``s·θ`` from the
+    +x direction (downstream): centre ``H + (L/2)(cos sθ, sin sθ)``. ``θ`` is the half opening
+    angle. The mask is smooth, ``χ = (1 − tanh(d / ε)) / 2`` with ``d = b (ρ − 1)`` an
+    approximate signed distance (``ρ = sqrt((ξ/a)² + (ζ/b)²)`` in the wing's frame, ``a = L/2``,
+    ``b = thickness/2``) and ``ε`` the smoothing width (one cell by default); two overlapping
+    wings take the larger mask. The body rotates rigidly about the hinge: wing ``s`` moves at
+    ``u_b = s θ̇ (−(y − yh), x − xh)``.
+
+    Parameters
+    ----------
+    grid : PeriodicGrid
+    hinge : (xh, yh) in box units.
+    length, thickness : float, box units.
+    eps : float, optional
+        Smoothing width (default ``max(dx, dy)``).
+    """
+
+    def __init__(self, grid: PeriodicGrid, hinge: tuple[float, float], length: float, thickness: float,
+                 eps: float | None = None) -> None:
+        if not (length > 0 and thickness > 0 and thickness < length):
+            raise ValueError(f"need 0 < thickness < length; got length={length!r}, thickness={thickness!r}")
+        self.grid, self.hinge = grid, (float(hinge[0]), float(hinge[1]))
+        self.length, self.thickness = float(length), float(thickness)
+        self.eps = float(max(grid.dx, grid.dy) if eps is None else eps)
+
+    def fields(self, theta: torch.Tensor, theta_dot: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(χ, u_b, v_b)``, each (B, ny, nx), at opening angles ``theta`` (B,) rad moving at
+        ``theta_dot`` (B,) rad per time unit; differentiable in both."""
+        g = self.grid
+        xh, yh = self.hinge
+        a, b = self.length / 2, self.thickness / 2
+        th = theta.reshape(-1, 1, 1)
+        om = theta_dot.reshape(-1, 1, 1)
+        rx, ry = g.x - xh, g.y - yh
+        chis, us, vs = [], [], []
+        for s in (1.0, -1.0):
+            c, sn = torch.cos(s * th), torch.sin(s * th)
+            xi = rx * c + ry * sn - a  # along the wing, from its centre
+            zeta = -rx * sn + ry * c  # across it
+            rho = torch.sqrt((xi / a) ** 2 + (zeta / b) ** 2 + 1e-30)
+            chis.append(0.5 * (1 - torch.tanh(b * (rho - 1) / self.eps)))
+            us.append(-s * om * ry)
+            vs.append(s * om * rx)
+        upper = chis[0] >= chis[1]
+        chi = torch.where(upper, chis[0], chis[1])
+        return chi, torch.where(upper, us[0], us[1]), torch.where(upper, vs[0], vs[1])
+
+
+def sponge(grid: PeriodicGrid, width: float, x0: float | None = None) -> torch.Tensor:
+    """A damping mask (ny, nx) in [0, 1]: 1 on the strip of ``width`` centred at ``x0`` (default
+    the box's periodic seam, x = 0 ≡ Lx), falling off as cos² over another ``width`` on either
+    side; penalising the velocity towards rest there stops the wake from re-entering the box
+    through its periodic seam."""
+    if not 0 < width < grid.lx / 4:
+        raise ValueError(f"sponge width must lie in (0, Lx/4) = (0, {grid.lx / 4:g}); got {width!r}")
+    x0 = 0.0 if x0 is None else float(x0)
+    d = torch.remainder(grid.x - x0 + grid.lx / 2, grid.lx) - grid.lx / 2  # periodic distance to x0
+    ramp = torch.clamp((d.abs() - width / 2) / width, 0.0, 1.0)
+    return torch.cos(0.5 * math.pi * ramp) ** 2
+
+
+def body_force(grid: PeriodicGrid, u: torch.Tensor, v: torch.Tensor, chi: torch.Tensor, ub: torch.Tensor,
+               vb: torch.Tensor, h: float, eta: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The force (B,), (B,) per unit depth that the fluid exerts on the body during one Brinkman
+    step from ``(u, v)`` (the field before `penalize`): ``F = ∫ (u − u_new) / h dA``, the
+    momentum the penalisation removes from the fluid in unit time (box units)."""
+    pu, pv = penalize(u, v, chi, ub, vb, h, eta)
+    dA = grid.dx * grid.dy
+    return ((u - pu) / h).sum(dim=(1, 2)) * dA, ((v - pv) / h).sum(dim=(1, 2)) * dA

@@ -109,3 +109,56 @@ def test_bad_grid_raises() -> None:
         flow2d.PeriodicGrid(3, 8)
     with pytest.raises(ValueError, match="ly must be a positive finite number"):
         flow2d.PeriodicGrid(8, 8, ly=-1.0)
+
+
+# ----------------------------------------------------------------------------- the two-wing body
+def _body(n: int = 128) -> tuple[flow2d.PeriodicGrid, flow2d.TwoWingBody]:
+    grid = flow2d.PeriodicGrid(2 * n, n, lx=2.0, ly=1.0)
+    return grid, flow2d.TwoWingBody(grid, hinge=(0.5, 0.5), length=0.27, thickness=0.035)
+
+
+def test_wings_have_the_ellipses_area_and_mirror_symmetry() -> None:
+    theta = torch.tensor([0.6, 0.9], dtype=torch.float64)
+    exact = 2 * math.pi * (0.27 / 2) * (0.035 / 2)
+    errors = []
+    for n in (128, 256):  # the smoothed mask's area converges to the two ellipses' (1.13, 1.03 here)
+        grid, body = _body(n)
+        chi, ub, vb = body.fields(theta, torch.tensor([1.5, -0.5], dtype=torch.float64))
+        errors.append((chi.sum(dim=(1, 2)) * grid.dx * grid.dy / exact - 1).abs().max().item())
+    assert errors[1] < 0.04 and errors[1] < errors[0] / 3, errors
+    # the hinge sits on the cell boundary y = 0.5: mirroring is flipping the rows
+    torch.testing.assert_close(chi, torch.flip(chi, dims=(1,)), rtol=0, atol=1e-12)
+    # the body's velocity where it acts (χ u_b: the penalisation's target momentum) mirrors too
+    torch.testing.assert_close(chi * ub, torch.flip(chi * ub, dims=(1,)), rtol=0, atol=1e-12)
+    torch.testing.assert_close(chi * vb, -torch.flip(chi * vb, dims=(1,)), rtol=0, atol=1e-12)
+
+
+def test_wings_rotate_rigidly_about_the_hinge() -> None:
+    grid, body = _body(256)
+    theta, omega = 0.6, 1.5
+    chi, ub, vb = body.fields(torch.tensor([theta], dtype=torch.float64), torch.tensor([omega], dtype=torch.float64))
+    inside = chi[0] > 0.99
+    upper = inside & (grid.y > 0.5)
+    rx, ry = grid.x - 0.5, grid.y - 0.5
+    torch.testing.assert_close(ub[0][upper], -omega * ry[upper], rtol=0, atol=1e-12)
+    torch.testing.assert_close(vb[0][upper], omega * rx[upper], rtol=0, atol=1e-12)
+    # the upper wing's cells lie along the direction θ from the hinge
+    angle = torch.atan2(ry[upper], rx[upper])
+    assert (angle - theta).abs().max() < 0.1
+
+
+def test_sponge_and_body_force() -> None:
+    grid, body = _body(32)
+    s = flow2d.sponge(grid, 0.2)
+    assert s.min() >= 0 and s.max() <= 1 and s[:, 0].min() == 1 and s[:, grid.nx // 2].max() < 1e-30
+    chi, ub, vb = body.fields(torch.tensor([0.6], dtype=torch.float64), torch.tensor([0.0], dtype=torch.float64))
+    u, v = torch.full_like(chi, 0.3), torch.zeros_like(chi)
+    fx, fy = flow2d.body_force(grid, u, v, chi, ub, vb, h=0.01, eta=1e-9)
+    # a body held in a uniform stream takes all of the stream's momentum inside it in one step
+    expected = 0.3 / 0.01 * (chi / (chi + 1e-7)).sum() * grid.dx * grid.dy
+    torch.testing.assert_close(fx, expected.reshape(1), rtol=1e-3, atol=0)
+    assert abs(fy.item()) < 1e-9 * abs(fx.item())  # the mirror-symmetric body feels no lift
+    with pytest.raises(ValueError, match="sponge width must lie in"):
+        flow2d.sponge(grid, 1.0)
+    with pytest.raises(ValueError, match="need 0 < thickness < length"):
+        flow2d.TwoWingBody(grid, (0.5, 0.5), length=0.1, thickness=0.2)
