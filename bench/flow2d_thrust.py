@@ -2,9 +2,10 @@
 
 A `dynamics.flow2d.TwoWingBody` (hinge at (0.5, 0.5) of a 2 × 1 periodic box, wing length
 0.27, thickness 0.035) flaps with θ(t) = 0.65 + 0.45 sin(2πt) in fluid at rest (ν = 1e-3,
-step h = 0.002, Brinkman η = 1e-3, a sponge of width 0.1 at the periodic seam), for two
-periods; prints per resolution the wall seconds and the mean x-force of each period and its
-RMS, so that the resolutions can be compared side by side.
+step h = 0.002, Brinkman η = 1e-3, a sponge of width 0.1 at the periodic seam), for
+``--periods`` periods (default 4); prints per resolution the wall seconds, the mean x-force of
+each period, the mean over all periods but the first, and the relative L2 difference of the
+force history (after the first period) to the next finer resolution given.
 
     python bench/flow2d_thrust.py 64 128 256
 """
@@ -52,14 +53,21 @@ def run(n: int, periods: int = 2, nu: float = 1e-3, h: float = 0.002, eta: float
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("sizes", nargs="+", type=int, help="cells across the box's height (the width has twice as many)")
+    p.add_argument("--periods", type=int, default=4)
     args = p.parse_args()
     torch.set_num_threads(1)
+    forces = {}
     for n in args.sizes:
         start = time.perf_counter()
-        f = run(n)
-        half = len(f) // 2
-        print(f"{n:4d} × {2 * n}: {time.perf_counter() - start:6.1f} s  mean Fx period 1 {f[:half].mean():+.4f}, "
-              f"period 2 {f[half:].mean():+.4f}, RMS {f.std():.3f}", flush=True)
+        f = forces[n] = run(n, periods=args.periods)
+        per = np.array_split(f, args.periods)
+        print(f"{n:4d} × {2 * n}: {time.perf_counter() - start:6.1f} s  mean Fx per period "
+              f"{', '.join(f'{x.mean():+.4f}' for x in per)}; periods 2-{args.periods}: {np.concatenate(per[1:]).mean():+.4f}", flush=True)
+    sizes = list(forces)
+    for a, b in zip(sizes, sizes[1:]):
+        k = len(forces[a]) // args.periods
+        fa, fb = forces[a][k:], forces[b][k:]
+        print(f"{a} against {b}: relative L2 difference of Fx(t) after the first period {np.linalg.norm(fa - fb) / np.linalg.norm(fb):.2f}")
 
 
 if __name__ == "__main__":
