@@ -9,6 +9,9 @@
 * `BPPO` — Behavior Proximal Policy Optimization from the offline data alone.
 * `DataDrivenMinimumEnergy` — minimum-energy control from data matrices (Baggio et al. 2021);
   a library class, not a command-line method.
+* `GradientOracle` — open-loop controls by L-BFGS through the true system's differentiable
+  simulator (the reference of a system without a CasADi model, the jellyfish); a library
+  class, not a command-line method.
 
 `METHODS`, `applicable` and `from_name` map the command-line names to controllers:
 
@@ -38,6 +41,7 @@ from typing import Any
 from dynamics import ControlSystem, LinearSystem
 
 from .data_driven import DataDrivenMinimumEnergy
+from .gradient_oracle import GradientOracle
 from .bc import BehaviourCloning
 from .bppo import BPPO
 from .learned_mpc import LearnedMPC, ResidualModel
@@ -107,6 +111,6 @@ def from_name(name: str, system: ControlSystem, preset: str = "cpu", seed: int =
 
 
 __all__ = [
-    "METHODS", "DataDrivenMinimumEnergy", "LearnedMPC", "LinearMPC", "MinimumEnergy", "NonlinearMPC", "PID", "ResidualModel",
+    "METHODS", "DataDrivenMinimumEnergy", "GradientOracle", "LearnedMPC", "LinearMPC", "MinimumEnergy", "NonlinearMPC", "PID", "ResidualModel",
     "applicable", "continuous_gramian", "discrete_gramian", "from_name", "why_not",
 ]

@@ -23,6 +23,7 @@ from .base import ControlSystem, cache_dir
 from .burgers import Burgers
 from .control import Controller, Plan
 from .data import Trajectories
+from .jellyfish import Jellyfish
 from .kuramoto import Kuramoto
 from .linear import LinearSystem, RankDeficient
 from .metrics import energy, evaluate, target_loss
@@ -43,23 +44,33 @@ _REGISTRY: dict[str, Callable[..., ControlSystem]] = {
     "oscillator_quadratic": QuadraticOscillator,
     "oscillator_cubic": CubicOscillator,
 }
+#: Systems whose methods see an observation smaller than the solver state (`ControlSystem.observe`):
+#: `make` builds them; `names` lists them only when asked, as the classical controllers (CasADi
+#: models of the state, PID on the state) do not apply to them.
+_OBSERVED: dict[str, Callable[..., ControlSystem]] = {"jellyfish": Jellyfish}
 
 
-def names() -> list[str]:
-    """Names of every registered system, in the order of DESIGN's system cards."""
-    return list(_REGISTRY)
+def names(observed: bool = False) -> list[str]:
+    """Names of the registered systems whose state is what controllers see, in the order of
+    DESIGN's system cards; with ``observed=True`` also those that observe less than their state
+    (``jellyfish``), which only the learned methods plan on."""
+    return [*_REGISTRY, *(_OBSERVED if observed else ())]
+
+
+def _factory(name: str) -> Callable[..., ControlSystem]:
+    return _REGISTRY[name] if name in _REGISTRY else _OBSERVED[name]
 
 
 def parameters(name: str) -> dict[str, Any]:
     """Default parameters of system ``name`` (the keywords `make` accepts)."""
     _check_name(name)
-    sig = inspect.signature(_REGISTRY[name])
+    sig = inspect.signature(_factory(name))
     return {k: p.default for k, p in sig.parameters.items()}
 
 
 def _check_name(name: str) -> None:
-    if not isinstance(name, str) or name not in _REGISTRY:
-        raise ValueError(f"unknown system {name!r}; expected one of {', '.join(_REGISTRY)}, "
+    if not isinstance(name, str) or (name not in _REGISTRY and name not in _OBSERVED):
+        raise ValueError(f"unknown system {name!r}; expected one of {', '.join(names(observed=True))}, "
                          "or 'package.module:factory' for a system of your own")
 
 
@@ -133,11 +144,11 @@ def make(name: str, **params: Any) -> ControlSystem:
             f"valid parameters: {', '.join(f'{k}={v!r}' for k, v in valid.items()) or 'none'}"
         )
     _check_params(params, repr(name))
-    return _REGISTRY[name](**params)
+    return _factory(name)(**params)
 
 
 __all__ = [
-    "Burgers", "ControlSystem", "Controller", "CubicOscillator", "Kuramoto", "LinearOscillator",
+    "Burgers", "ControlSystem", "Controller", "CubicOscillator", "Jellyfish", "Kuramoto", "LinearOscillator",
     "LinearSystem", "NonaffineMIMO", "Pendulum", "Plan", "Plant", "PolynomialOscillator",
     "QuadraticOscillator", "RankDeficient", "Swing39", "Trajectories", "cache_dir", "energy",
     "as_plant", "evaluate", "load_factory", "make", "names", "ops", "parameters", "target_loss",

@@ -116,6 +116,10 @@ class ControlSystem(abc.ABC):
         True when state and control are one scalar field sampled on a uniform 1-D grid, state
         and control component i at the same point, with zero boundary values (learned models
         may then use convolutions over the grid, e.g. SEDC's inverse model).
+    frames : (C, H, W) or None
+        Set when the observation (`observe`) begins with a C × H × W image, channel-major,
+        followed by ``observation_dim − C·H·W`` other components (the jellyfish: its pooled
+        (u, v, p) and θ); learned models may then use 2-D convolutions over the image.
     """
 
     name: ClassVar[str] = "system"
@@ -127,6 +131,7 @@ class ControlSystem(abc.ABC):
     dx: float = 1.0
     angular: tuple[int, ...] = ()
     field: bool = False
+    frames: tuple[int, int, int] | None = None
     params: dict[str, Any]
 
     # ------------------------------------------------------------------ dynamics
@@ -268,6 +273,28 @@ class ControlSystem(abc.ABC):
         u = ca.SX.sym("u", self.control_dim)
         y_next = self._interval(y.T, u.T, CasadiOps).T
         return ca.Function(f"{self.name}_step", [y, u], [y_next], ["y", "u"], ["y_next"])
+
+    # ------------------------------------------------------------------ observation
+    @property
+    def observation_dim(self) -> int:
+        """Components of `observe`'s output: ``state_dim`` unless the system observes less
+        than its solver state (the jellyfish)."""
+        return self.state_dim
+
+    def observe(self, y: Array) -> Array:
+        """What learned methods see of states ``y`` (..., N), and what target loss compares:
+        ``y`` itself for every system but one whose solver state is larger than its
+        observation (`dynamics.Jellyfish`: (..., N) -> (..., observation_dim))."""
+        return y
+
+    def check_observations(self, y: Array, name: str = "yf") -> Array:
+        """Validate a (B, observation_dim) batch of finite observations (targets ``yf``);
+        `check_states` where the observation is the state."""
+        return self.check_states(y, name)
+
+    def simulate_observed(self, y0: Array, u: Array) -> Array:
+        """``observe(simulate(y0, u))``: (B, T+1, observation_dim)."""
+        return self.observe(self.simulate(y0, u))
 
     def energy(self, u: Array) -> Array:
         """Control energy per task, ``J = sum_t dt * dx * ||u_t||^2``; (B, T, M) -> (B,)."""

@@ -19,6 +19,12 @@ def file_mode() -> int:
     return 0o666 & ~mask
 
 
+def _floats(a: Any) -> np.ndarray:
+    """``a`` as an array: float32 and float64 (memory maps too) as they are, else float64."""
+    arr = np.asanyarray(a)
+    return arr if arr.dtype in (np.float32, np.float64) else np.asarray(a, dtype=np.float64)
+
+
 def atomic_write(path: str | os.PathLike, write: Callable[[str], Any]) -> Path:
     """Write a file atomically: ``write(tmp)`` fills a temporary file in the same folder (the
     folder is created), which then replaces ``path`` by rename; on any error the temporary
@@ -46,18 +52,25 @@ class Trajectories:
 
     Attributes
     ----------
-    y : (n, T+1, N) float64
-        States, ``y[:, 0]`` the initial states.
-    u : (n, T, M) float64
+    y : (n, T+1, N) float64 (or float32)
+        States, ``y[:, 0]`` the initial states; for a system that observes less than its
+        solver state (`ControlSystem.observe`, the jellyfish) the observations.
+    u : (n, T, M) float64 (or float32)
         Zero-order-hold controls that produced ``y``.
+    x0 : (n, N_state) array or None
+        The full solver states the trajectories start from, where ``y`` holds observations
+        (None otherwise: then ``y[:, 0]`` is the start).
+
+    float64 and float32 arrays are kept as they are (a large dataset stays float32 and may be
+    memory-mapped); anything else is converted to float64.
     """
 
     y: np.ndarray
     u: np.ndarray
+    x0: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        y = np.asarray(self.y, dtype=np.float64)
-        u = np.asarray(self.u, dtype=np.float64)
+        y, u = _floats(self.y), _floats(self.u)
         if y.ndim != 3 or u.ndim != 3:
             raise ValueError(
                 f"Trajectories needs y of shape (n, T+1, N) and u of shape (n, T, M); "
@@ -69,6 +82,16 @@ class Trajectories:
             )
         object.__setattr__(self, "y", y)
         object.__setattr__(self, "u", u)
+        if self.x0 is not None:
+            x0 = _floats(self.x0)
+            if x0.ndim != 2 or x0.shape[0] != y.shape[0]:
+                raise ValueError(f"Trajectories needs x0 of shape (n, N_state) with n = {y.shape[0]}; got {x0.shape}")
+            object.__setattr__(self, "x0", x0)
+
+    @property
+    def starts(self) -> np.ndarray:
+        """The full start states, ``(n, N_state)``: ``x0`` where held, else ``y[:, 0]``."""
+        return self.y[:, 0] if self.x0 is None else self.x0
 
     def __len__(self) -> int:
         return self.y.shape[0]
@@ -77,7 +100,7 @@ class Trajectories:
         """Rows ``index`` (slice, integer array or boolean mask) as a new `Trajectories`."""
         idx = np.arange(len(self))[index]  # type: ignore[index]
         idx = np.atleast_1d(idx)
-        return Trajectories(self.y[idx], self.u[idx])
+        return Trajectories(self.y[idx], self.u[idx], None if self.x0 is None else self.x0[idx])
 
     def subset(self, fraction: float, seed: int = 0) -> "Trajectories":
         """A random subset of ``max(1, round(fraction * n))`` trajectories, without replacement.
@@ -92,14 +115,18 @@ class Trajectories:
 
     def concat(self, other: "Trajectories") -> "Trajectories":
         """These trajectories followed by ``other`` (same T, N, M)."""
-        return Trajectories(np.concatenate([self.y, other.y]), np.concatenate([self.u, other.u]))
+        if (self.x0 is None) != (other.x0 is None):
+            raise ValueError("concat needs both datasets with full start states x0, or neither")
+        x0 = None if self.x0 is None else np.concatenate([self.x0, other.x0])
+        return Trajectories(np.concatenate([self.y, other.y]), np.concatenate([self.u, other.u]), x0)
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write ``y`` and ``u`` to an .npz file atomically (temporary file, then rename)."""
+        """Write ``y``, ``u`` (and ``x0``) to an .npz file atomically (temporary file, then rename)."""
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(".npz")
-        atomic_write(path, lambda tmp: np.savez(tmp, y=self.y, u=self.u))
+        extra = {} if self.x0 is None else {"x0": self.x0}
+        atomic_write(path, lambda tmp: np.savez(tmp, y=self.y, u=self.u, **extra))
         return path
 
     @classmethod
@@ -108,4 +135,4 @@ class Trajectories:
         with np.load(path, allow_pickle=False) as f:
             if "y" not in f or "u" not in f:
                 raise ValueError(f"{path} holds {sorted(f.files)}; expected arrays 'y' and 'u'")
-            return cls(f["y"], f["u"])
+            return cls(f["y"], f["u"], f["x0"] if "x0" in f else None)

@@ -7,11 +7,12 @@ splitting over one time step ``h``:
 1. **advection**, semi-Lagrangian: every grid value is taken from its departure point
    ``x − h·u(x)`` by periodic bilinear interpolation, with MacCormack's error compensation
    (`PeriodicGrid.advect`; stable at any step, second order at smooth fields);
-2. **diffusion**, exact per Fourier mode: ``û ← exp(−ν h |k|²) û``;
-3. **forcing** by Brinkman penalisation of a body with mask ``χ ∈ [0, 1]`` moving at
+2. **forcing** by Brinkman penalisation of a body with mask ``χ ∈ [0, 1]`` moving at
    ``u_b``: the implicit step of ``∂u/∂t = −χ (u − u_b) / η``,
    ``u ← (u + (h/η) χ u_b) / (1 + (h/η) χ)``;
-4. **projection** onto divergence-free fields by the Leray projector in Fourier space,
+3. **diffusion**, exact per Fourier mode: ``û ← exp(−ν h |k|²) û``, and
+4. **projection** onto divergence-free fields by the Leray projector in Fourier space, in one
+   spectral pass with the diffusion (the two commute),
    ``û ← û − k (k·û) / |k|²`` (the mean flow, ``k = 0``, is kept; on an even grid the Nyquist
    wavenumber of the first derivatives is 0, as a real field's Nyquist mode has none); the pressure that does it is
    ``p̂ = −i (k·û*) / (h |k|²)``, ``û*`` the field before the projection (``∇p = −(u − u*) / h``).
@@ -56,7 +57,10 @@ class PeriodicGrid:
         x = (torch.arange(nx, dtype=dtype, device=self.device) + 0.5) * self.dx
         y = (torch.arange(ny, dtype=dtype, device=self.device) + 0.5) * self.dy
         self.y, self.x = torch.meshgrid(y, x, indexing="ij")  # (ny, nx) each
-        kx = 2 * math.pi * torch.fft.fftfreq(nx, d=self.dx, dtype=dtype, device=self.device)
+        self._iy, self._ix = torch.meshgrid(torch.arange(ny, dtype=dtype, device=self.device),
+                                            torch.arange(nx, dtype=dtype, device=self.device), indexing="ij")
+        # half-spectrum wavenumbers of rfft2 (last axis x: 0 .. nx/2), shape (ny, nx // 2 + 1)
+        kx = 2 * math.pi * torch.fft.rfftfreq(nx, d=self.dx, dtype=dtype, device=self.device)
         ky = 2 * math.pi * torch.fft.fftfreq(ny, d=self.dy, dtype=dtype, device=self.device)
         self.ky, self.kx = torch.meshgrid(ky, kx, indexing="ij")
         self.k2 = self.kx**2 + self.ky**2  # the Laplacian's symbol (diffusion)
@@ -67,55 +71,81 @@ class PeriodicGrid:
         self._dk2 = self.dkx**2 + self.dky**2
         self._dk2_safe = torch.where(self._dk2 > 0, self._dk2, torch.ones_like(self._dk2))
 
+    def _fft(self, f: torch.Tensor) -> torch.Tensor:
+        return torch.fft.rfft2(f)
+
+    def _ifft(self, fh: torch.Tensor) -> torch.Tensor:
+        return torch.fft.irfft2(fh, s=(self.ny, self.nx))
+
     def divergence(self, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         """Spectral divergence ``∂u/∂x + ∂v/∂y`` of (B, ny, nx) fields, (B, ny, nx)."""
-        uh, vh = torch.fft.fft2(u), torch.fft.fft2(v)
-        return torch.fft.ifft2(1j * (self.dkx * uh + self.dky * vh)).real
+        return self._ifft(1j * (self.dkx * self._fft(u) + self.dky * self._fft(v)))
 
     def vorticity(self, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         """Spectral vorticity ``∂v/∂x − ∂u/∂y``, (B, ny, nx)."""
-        uh, vh = torch.fft.fft2(u), torch.fft.fft2(v)
-        return torch.fft.ifft2(1j * (self.dkx * vh - self.dky * uh)).real
+        return self._ifft(1j * (self.dkx * self._fft(v) - self.dky * self._fft(u)))
 
-    def project(self, u: torch.Tensor, v: torch.Tensor, h: float | None = None
+    def project(self, u: torch.Tensor, v: torch.Tensor, h: float | None = None, nu: float = 0.0
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Leray projection of ``(u, v)`` (B, ny, nx): the divergence-free part, with the mean
-        flow kept; with ``h`` also the pressure ``p`` (zero mean) with ``∇p = −(u_new − u)/h``."""
-        uh, vh = torch.fft.fft2(u), torch.fft.fft2(v)
+        flow kept; with ``h`` also the pressure ``p`` (zero mean) with ``∇p = −(u_new − u)/h``.
+        With ``nu > 0`` (and ``h``) the exact diffusion over ``h`` (`diffuse`) is applied in the
+        same spectral pass; diffusion and projection commute (both are Fourier multipliers), so
+        this equals ``project(diffuse(u), diffuse(v))`` and the pressure is that of the
+        diffused field."""
+        uh, vh = self._fft(u), self._fft(v)
+        if nu:
+            if h is None:
+                raise ValueError("project(nu=...) needs the step h of the diffusion")
+            decay = torch.exp(-nu * h * self.k2)
+            uh, vh = uh * decay, vh * decay
         kdotu = self.dkx * uh + self.dky * vh
-        phi = kdotu / self._dk2_safe
-        phi = torch.where(self._dk2 > 0, phi, torch.zeros_like(phi))
-        un = torch.fft.ifft2(uh - self.dkx * phi).real
-        vn = torch.fft.ifft2(vh - self.dky * phi).real
-        p = None if h is None else torch.fft.ifft2(-1j * phi / h).real
+        phi = torch.where(self._dk2 > 0, kdotu / self._dk2_safe, torch.zeros_like(kdotu))
+        un = self._ifft(uh - self.dkx * phi)
+        vn = self._ifft(vh - self.dky * phi)
+        p = None if h is None else self._ifft(-1j * phi / h)
         return un, vn, p
 
     def diffuse(self, f: torch.Tensor, nu: float, h: float) -> torch.Tensor:
         """``∂f/∂t = ν ∇²f`` over ``h``, exactly per Fourier mode: ``f̂ ← exp(−ν h |k|²) f̂``."""
-        return torch.fft.ifft2(torch.fft.fft2(f) * torch.exp(-nu * h * self.k2)).real
+        return self._ifft(self._fft(f) * torch.exp(-nu * h * self.k2))
+
+    def _offsets(self, du: torch.Tensor, dv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int]:
+        """Fractional cell indices ``(gx, gy)`` of the points ``x + (du, dv)`` (box units,
+        (B, ny, nx) displacements of the cell centres) and the padding ``P`` (cells) that holds
+        them: ``gx ∈ [−P + 1, nx + P − 1)`` without wrapping."""
+        gx = self._ix + du / self.dx
+        gy = self._iy + dv / self.dy
+        reach = max(float(du.detach().abs().max()) / self.dx, float(dv.detach().abs().max()) / self.dy) if du.numel() else 0.0
+        if not math.isfinite(reach):
+            raise ValueError("advection needs a finite velocity field; got NaN or inf values")
+        return gx, gy, int(math.ceil(reach)) + 1
 
     def sample(self, f: torch.Tensor, xq: torch.Tensor, yq: torch.Tensor) -> torch.Tensor:
-        """Periodic bilinear interpolation of ``f`` (B, ny, nx) at points ``(xq, yq)`` (B, ny, nx)
-        in box coordinates; differentiable in ``f`` and in the points."""
-        B = f.shape[0]
-        gx = xq / self.dx - 0.5  # fractional cell index
-        gy = yq / self.dy - 0.5
-        x0, y0 = torch.floor(gx), torch.floor(gy)
-        tx, ty = gx - x0, gy - y0
-        i0 = torch.remainder(x0.long(), self.nx)
-        j0 = torch.remainder(y0.long(), self.ny)
-        i1, j1 = torch.remainder(i0 + 1, self.nx), torch.remainder(j0 + 1, self.ny)
-        flat = f.reshape(B, -1)
+        """Periodic bilinear interpolation of ``f`` (B, ny, nx), or of C fields at once
+        (B, C, ny, nx), at points ``(xq, yq)`` (B, ny, nx) in box coordinates; differentiable in
+        ``f`` and in the points."""
+        return self._shifted(f, xq - self.x, yq - self.y)
 
-        def at(j: torch.Tensor, i: torch.Tensor) -> torch.Tensor:
-            return torch.gather(flat, 1, (j * self.nx + i).reshape(B, -1)).reshape(f.shape)
-
-        return ((1 - ty) * ((1 - tx) * at(j0, i0) + tx * at(j0, i1))
-                + ty * ((1 - tx) * at(j1, i0) + tx * at(j1, i1)))
+    def _shifted(self, f: torch.Tensor, du: torch.Tensor, dv: torch.Tensor) -> torch.Tensor:
+        """`sample` at the cell centres displaced by ``(du, dv)``: the fields are padded
+        periodically by as many cells as the largest displacement reaches and read by
+        `torch.nn.functional.grid_sample` (bilinear, corners aligned to the cell centres)."""
+        single = f.dim() == 3
+        fields = f[:, None] if single else f
+        gx, gy, P = self._offsets(du, dv)
+        ny, nx = self.ny, self.nx
+        if P > min(nx, ny):  # farther than one period: wrap the indices first (rare, slower)
+            gx, gy, P = torch.remainder(gx, float(nx)), torch.remainder(gy, float(ny)), 1
+        padded = torch.nn.functional.pad(fields, (P, P, P, P), mode="circular")  # (B, C, ny+2P, nx+2P)
+        grid = torch.stack((2 * (gx + P) / (nx + 2 * P - 1) - 1, 2 * (gy + P) / (ny + 2 * P - 1) - 1), dim=-1)
+        out = torch.nn.functional.grid_sample(padded, grid, mode="bilinear", padding_mode="border", align_corners=True)
+        return out[:, 0] if single else out
 
     def advect(self, fields: tuple[torch.Tensor, ...], u: torch.Tensor, v: torch.Tensor, h: float,
                scheme: str = "maccormack") -> tuple[torch.Tensor, ...]:
-        """Semi-Lagrangian advection of ``fields`` by the velocity ``(u, v)`` over ``h``.
+        """Semi-Lagrangian advection of ``fields`` (each (B, ny, nx)) by the velocity ``(u, v)``
+        over ``h``.
 
         ``scheme="linear"``: each value is taken from the departure point ``x − h u(x)``
         (operator ``A``); its interpolation acts as a numerical viscosity of about
@@ -125,28 +155,33 @@ class PeriodicGrid:
         the four values ``A`` interpolated from, so that it creates no new extrema."""
         if scheme not in ("linear", "maccormack"):
             raise ValueError(f"scheme must be 'linear' or 'maccormack'; got {scheme!r}")
-        xq, yq = self.x - h * u, self.y - h * v
-        fwd = tuple(self.sample(f, xq, yq) for f in fields)
+        f = torch.stack(fields, dim=1)  # (B, C, ny, nx): every field shares the departure points
+        du, dv = -h * u, -h * v
+        fwd = self._shifted(f, du, dv)
         if scheme == "linear":
-            return fwd
-        xb, yb = self.x + h * u, self.y + h * v
-        out = []
-        for f, g in zip(fields, fwd):
-            corrected = g + 0.5 * (f - self.sample(g, xb, yb))
-            lo, hi = self._neighbour_range(f, xq, yq)
-            out.append(torch.minimum(torch.maximum(corrected, lo), hi))
-        return tuple(out)
+            return tuple(fwd.unbind(1))
+        back = self._shifted(fwd, -du, -dv)
+        corrected = fwd + 0.5 * (f - back)
+        lo, hi = self._neighbour_range(f, du, dv)
+        return tuple(torch.clamp(corrected, lo, hi).unbind(1))
 
-    def _neighbour_range(self, f: torch.Tensor, xq: torch.Tensor, yq: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Min and max of the four grid values around each point ``(xq, yq)``."""
-        B = f.shape[0]
-        i0 = torch.remainder(torch.floor(xq / self.dx - 0.5).long(), self.nx)
-        j0 = torch.remainder(torch.floor(yq / self.dy - 0.5).long(), self.ny)
-        i1, j1 = torch.remainder(i0 + 1, self.nx), torch.remainder(j0 + 1, self.ny)
-        flat = f.reshape(B, -1)
-        vals = torch.stack([torch.gather(flat, 1, (j * self.nx + i).reshape(B, -1)).reshape(f.shape)
-                            for j, i in ((j0, i0), (j0, i1), (j1, i0), (j1, i1))])
-        return vals.min(0).values, vals.max(0).values
+    def _neighbour_range(self, f: torch.Tensor, du: torch.Tensor, dv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Min and max of the four grid values around each cell centre displaced by
+        ``(du, dv)``, for fields (B, C, ny, nx): the periodic 2 × 2 block minima and maxima,
+        read at the points' lower left cells."""
+        B, C = f.shape[:2]
+        gx, gy, P = self._offsets(du, dv)
+        if P > min(self.nx, self.ny):
+            gx, gy, P = torch.remainder(gx, float(self.nx)), torch.remainder(gy, float(self.ny)), 1
+        padded = torch.nn.functional.pad(f, (P, P + 1, P, P + 1), mode="circular")
+        a, b = padded[..., :-1, :-1], padded[..., :-1, 1:]
+        c, d = padded[..., 1:, :-1], padded[..., 1:, 1:]
+        lo = torch.minimum(torch.minimum(a, b), torch.minimum(c, d)).reshape(B, C, -1)
+        hi = torch.maximum(torch.maximum(a, b), torch.maximum(c, d)).reshape(B, C, -1)
+        width = self.nx + 2 * P  # lo and hi hold the padded grid: no index wraps
+        idx = ((torch.floor(gy).long() + P) * width + torch.floor(gx).long() + P).reshape(B, 1, -1).expand(B, C, -1)
+        shape = (B, C, self.ny, self.nx)
+        return torch.gather(lo, 2, idx).reshape(shape), torch.gather(hi, 2, idx).reshape(shape)
 
 
 def penalize(u: torch.Tensor, v: torch.Tensor, chi: torch.Tensor, ub: torch.Tensor, vb: torch.Tensor, h: float,
@@ -165,11 +200,10 @@ def step(grid: PeriodicGrid, u: torch.Tensor, v: torch.Tensor, nu: float, h: flo
     """One split step (module docstring) of ``(u, v)`` (B, ny, nx); returns ``(u, v, p)`` after
     it, ``p`` the projection's pressure. ``chi``, ``ub``, ``vb``: the body (None: no body)."""
     u, v = grid.advect((u, v), u, v, h)
-    u, v = grid.diffuse(u, nu, h), grid.diffuse(v, nu, h)
     if chi is not None:
         zero = torch.zeros_like(u)
         u, v = penalize(u, v, chi, zero if ub is None else ub, zero if vb is None else vb, h, eta)
-    return grid.project(u, v, h)
+    return grid.project(u, v, h, nu=nu)
 
 
 class TwoWingBody:
@@ -210,18 +244,15 @@ class TwoWingBody:
         th = theta.reshape(-1, 1, 1)
         om = theta_dot.reshape(-1, 1, 1)
         rx, ry = g.x - xh, g.y - yh
-        chis, us, vs = [], [], []
-        for s in (1.0, -1.0):
-            c, sn = torch.cos(s * th), torch.sin(s * th)
-            xi = rx * c + ry * sn - a  # along the wing, from its centre
-            zeta = -rx * sn + ry * c  # across it
-            rho = torch.sqrt((xi / a) ** 2 + (zeta / b) ** 2 + 1e-30)
-            chis.append(0.5 * (1 - torch.tanh(b * (rho - 1) / self.eps)))
-            us.append(-s * om * ry)
-            vs.append(s * om * rx)
-        upper = chis[0] >= chis[1]
-        chi = torch.where(upper, chis[0], chis[1])
-        return chi, torch.where(upper, us[0], us[1]), torch.where(upper, vs[0], vs[1])
+        c, sn = torch.cos(th), torch.sin(th)
+        along, across = rx * c, ry * sn  # wing s: ξ = rx cos θ + s ry sin θ − a, ζ = −s rx sin θ + ry cos θ
+        cross_x, cross_y = rx * sn, ry * c
+        rho2 = [((along + s * across - a) / a) ** 2 + ((cross_y - s * cross_x) / b) ** 2 for s in (1.0, -1.0)]
+        upper = rho2[0] <= rho2[1]  # the nearer wing (the larger mask: χ falls with ρ)
+        rho = torch.sqrt(torch.minimum(rho2[0], rho2[1]) + 1e-30)
+        chi = 0.5 * (1 - torch.tanh(b * (rho - 1) / self.eps))
+        sign = torch.where(upper, 1.0, -1.0).to(rx.dtype)
+        return chi, -sign * om * ry, sign * om * rx
 
 
 def sponge(grid: PeriodicGrid, width: float, x0: float | None = None) -> torch.Tensor:

@@ -1,7 +1,8 @@
 """The two shared metrics (DESIGN section 2), used by every controller and report.
 
-* Target loss of a task: ``mean_i (y_T[i] - yf[i])**2`` (MSE over the N state components),
-  with ``y_T`` from re-simulating the applied controls in the true system.
+* Target loss of a task: ``mean_i (y_T[i] - yf[i])**2`` (MSE over the N state components, or
+  over the observation's where a system observes less than its state), with ``y_T`` from
+  re-simulating the applied controls in the true system.
 * Energy: ``J = sum_t dt * ||u_t||**2``; for a PDE field ``||u_t||**2 = sum_x dx * u_t(x)**2``.
 
 Both accept NumPy arrays or torch tensors and return the same kind (differentiable in torch).
@@ -47,8 +48,10 @@ def evaluate(system: "ControlSystem", y0: Array, yf: Array, u: Array) -> dict[st
     """Re-simulate ``u`` from ``y0`` in ``system`` and score it against ``yf``.
 
     Returns a dict of NumPy arrays: ``y`` (B, T+1, N), ``target_loss`` (B,), ``energy`` (B,).
+    For a system that observes less than its state (`ControlSystem.observe`), ``yf`` and ``y``
+    are observations (B, T+1, observation_dim) and the target loss compares ``observe(y_T)``.
     """
     y0, yf, u = (np.asarray(torch.as_tensor(a).detach().cpu()) if isinstance(a, torch.Tensor) else np.asarray(a, dtype=np.float64) for a in (y0, yf, u))
-    system.check_states(yf, "yf")
-    y = system.simulate(y0, u)
+    system.check_observations(yf, "yf")
+    y = system.simulate_observed(y0, u)
     return {"y": y, "target_loss": target_loss(y[:, -1], yf), "energy": energy(u, system.dt, system.dx)}

@@ -43,7 +43,7 @@ GSF_VALIDATIONS = ("mixed", "latest")
 #: (y_t, y_{t+1})), 'features' (transition features, a closed-form least-squares part and an
 #: autoregressive MLP on the residual, `sedc.inverse`), 'field-conv' (a convolution over the grid
 #: of a 1-D field system) and 'auto' ('field-conv' for a field system, else 'features').
-INVERSE_MODELS = ("auto", "ar-mlp", "features", "field-conv")
+INVERSE_MODELS = ("auto", "ar-mlp", "features", "field-conv", "frame-conv")
 #: Guidance forms: 'paper' shifts the posterior mean, μ ← μ − λ Σ_k ∇_{x^k} J(f_φ(x̂0(x^k)))
 #: (the seed paper's guided mean); 'x0-fista' takes accelerated gradient steps on the clean
 #: estimate x̂0 before the posterior (`sedc.guidance.AcceleratedDescent`).
@@ -86,7 +86,7 @@ class SEDCConfig:
     """Number K of DDPM steps."""
     # ------------------------------------------------------------------ inverse model
     inverse_model: str = "auto"
-    """Inverse dynamics model f_phi: one of `INVERSE_MODELS` (the toolkit's addition is 'features' / 'field-conv'; the paper's is 'ar-mlp')."""
+    """Inverse dynamics model f_phi: one of `INVERSE_MODELS` (the toolkit's addition is 'features' / 'field-conv' / 'frame-conv'; the paper's is 'ar-mlp'; 'auto' picks by the system, `sedc.inverse.resolve_inverse_model`)."""
     inverse_hidden: int = 256
     """Hidden width of the MLP inverse models ('ar-mlp', 'features')."""
     inverse_layers: int = 3
@@ -98,9 +98,9 @@ class SEDCConfig:
     inverse_learning_rate: float = 1e-3
     """Adam learning rate of the inverse-model steps (cosine decay to 1 % of it)."""
     inverse_field_width: int = 16
-    """Channels of the convolutional inverse model ('field-conv')."""
+    """Channels of the convolutional inverse models ('field-conv'; 'frame-conv' doubles them at each of its three strides)."""
     inverse_field_batch: int = 128
-    """Transitions per inverse-model step of the convolutional inverse model (each holds N grid points), in place of inverse_batch."""
+    """Transitions per inverse-model step of the convolutional inverse models (each holds a whole field or frame), in place of inverse_batch."""
     # ------------------------------------------------------------------ training
     train_steps: int = 4000
     """Optimiser steps of the initial training (diffusion and inverse model jointly)."""
@@ -239,13 +239,20 @@ def _check_size(name: str, value: Any, symbols: tuple[str, ...], zero: bool) -> 
         raise ValueError(f"{name} must be a {'non-negative' if zero else 'positive'} int or one of {symbols}; got {value!r}")
 
 
+#: Largest width that the size symbols "N" and "D" resolve to: burgers' D = 256 under joint
+#: diffusion (N = M = 128), the largest of the vector cards, so that the paper's sizes
+#: ({1, 2, 4} × D, condition embedding N) stay as published on every card but the jellyfish,
+#: whose 3 073 observed components would make 12 292-channel convolutions (3 GB of weights).
+SIZE_CAP = 256
+
+
 def resolve_size(value: int | str, state_dim: int, channels: int) -> int:
-    """A size field's value for a system: ints as they are, ``"N"`` the state dimension,
-    ``"D"`` the diffused channels per time step."""
+    """A size field's value for a system: ints as they are, ``"N"`` the state (observation)
+    dimension, ``"D"`` the diffused channels per time step, each at most `SIZE_CAP`."""
     if value == "N":
-        return int(state_dim)
+        return min(int(state_dim), SIZE_CAP)
     if value == "D":
-        return int(channels)
+        return min(int(channels), SIZE_CAP)
     return int(value)
 
 

@@ -38,9 +38,11 @@ def to_numpy(x: Any, name: str) -> np.ndarray:
 
 
 def check_tasks(system: dynamics.ControlSystem, y0: Any, yf: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Start and target states ``(B, N)`` each, finite and of one batch size, as float64 arrays."""
+    """Start states ``(B, N)`` and targets ``(B, observation_dim)`` (the state itself unless the
+    system observes less, `dynamics.ControlSystem.observe`), finite and of one batch size, as
+    float64 arrays."""
     y0 = system.check_states(to_numpy(y0, "y0"), "y0")
-    yf = system.check_states(to_numpy(yf, "yf"), "yf")
+    yf = system.check_observations(to_numpy(yf, "yf"), "yf")
     if yf.shape[0] != y0.shape[0]:
         raise ValueError(f"yf has batch size {yf.shape[0]} but y0 has batch size {y0.shape[0]}")
     return y0, yf

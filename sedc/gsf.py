@@ -82,11 +82,12 @@ def run_gsf(model: "SEDC", train: Trajectories, val: Trajectories,
         t0 = time.perf_counter()
         idx = rng.choice(len(pool), size=min(cfg.gsf_samples, len(pool)), replace=False)
         y0, yT = pool.y[idx, 0], pool.y[idx, -1]
+        x0 = np.asarray(pool.starts[idx], dtype=np.float64)  # the full start states the simulator needs (y0 itself but on the jellyfish)
         u = model.generate_controls(y0, yT, cfg.gsf_guidance_scale, seed=model.seed + 1000 + r, batch=GSF_BATCH)
         finite = np.isfinite(u).all(axis=(1, 2))
         u = np.where(finite[:, None, None], u, 0.0)
         with np.errstate(over="ignore", invalid="ignore"):  # diverging rollouts are dropped below
-            y_sim = model.simulate(y0, u)  # the true system's states, not the model's
+            y_sim = model.simulate(x0, u)  # the true system's states, not the model's
         tl = target_loss(y_sim[:, -1], yT)
         J = energy(u, system.dt, system.dx)
         keep = finite & np.isfinite(y_sim).all(axis=(1, 2)) & np.isfinite(tl)
@@ -96,7 +97,7 @@ def run_gsf(model: "SEDC", train: Trajectories, val: Trajectories,
                                   "target_loss": float(np.mean(tl[keep])) if keep.any() else float("nan"),
                                   "generated": int(len(idx)), "accepted": int(keep.sum())}
         if keep.sum() >= 2:
-            fresh = Trajectories(y_sim[keep], u[keep])
+            fresh = Trajectories(y_sim[keep], u[keep], None if pool.x0 is None else x0[keep])
             order = rng.permutation(len(fresh))
             n_val = min(len(fresh) - 1, max(MIN_VALIDATION, int(round(cfg.validation_fraction * len(fresh)))))
             fresh_val, fresh_train = fresh[np.sort(order[:n_val])], fresh[np.sort(order[n_val:])]

@@ -241,17 +241,26 @@ class InverseDynamics(nn.Module):
 FIELD_DILATIONS = (1, 2, 4, 8, 16, 1, 2, 4, 8, 16)
 
 
+#: The convolutional inverse models (batches of ``inverse_field_batch`` transitions).
+CONV_KINDS = ("field-conv", "frame-conv")
+
+
 def resolve_inverse_model(name: str, system: object) -> str:
-    """``"ar-mlp"``, ``"features"`` or ``"field-conv"`` for the config's ``inverse_model``:
-    ``"auto"`` is ``"field-conv"`` for a 1-D field system (``system.field`` with as many
-    controls as grid points), else ``"features"``; ``"field-conv"`` for a system that is no such
-    field raises ValueError."""
+    """``"ar-mlp"``, ``"features"``, ``"field-conv"`` or ``"frame-conv"`` for the config's
+    ``inverse_model``: ``"auto"`` is ``"frame-conv"`` for a system whose observation is an image
+    frame (``system.frames``, the jellyfish), ``"field-conv"`` for a 1-D field system
+    (``system.field`` with as many controls as grid points), else ``"features"``; a
+    convolutional kind for a system without its structure raises ValueError."""
     is_field = bool(getattr(system, "field", False)) and getattr(system, "control_dim", None) == getattr(system, "state_dim", None)
+    has_frames = getattr(system, "frames", None) is not None
     if name == "auto":
-        return "field-conv" if is_field else "features"
+        return "frame-conv" if has_frames else "field-conv" if is_field else "features"
     if name == "field-conv" and not is_field:
         raise ValueError(f"inverse_model='field-conv' needs a 1-D field system (system.field and control_dim == state_dim); "
                          f"{getattr(system, 'name', system)!r} is not one: use 'features', 'ar-mlp' or 'auto'")
+    if name == "frame-conv" and not has_frames:
+        raise ValueError(f"inverse_model='frame-conv' needs a system whose observation is an image frame (system.frames); "
+                         f"{getattr(system, 'name', system)!r} has none: use 'features', 'ar-mlp' or 'auto'")
     return name
 
 
@@ -308,6 +317,72 @@ class FieldInverseDynamics(nn.Module):
         for block in self.blocks:
             h = h + block(h)
         return self.out(h)[:, 0].reshape(*lead, feats.shape[-1])
+
+    def teacher_forced(self, feats: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Training call; the same as `forward` (not autoregressive, ``u`` is unused)."""
+        return self.forward(feats)
+
+
+class FrameInverseDynamics(nn.Module):
+    """Inverse model of a system whose observation is an image frame plus a few extra
+    components (``system.frames = (C, H, W)``; the jellyfish's pooled (u, v, p) and θ):
+    ``u_t = g_φ(y_t, y_{t+1})``.
+
+    The two frames, stacked as 2C channels, pass a small 2-D convolutional network (zero
+    padding, Mish)::
+
+        h = Conv_3(2C → w),  then three times  h ← Mish(Conv_3,stride 2(h))  (w → 2w → 4w → 4w),
+        u = MLP([flatten(h), e_t, e_{t+1}])  (one hidden layer of ``hidden``)
+
+    with ``e`` the extra components (θ). Input: the pair features ``(y_t, y_{t+1})``
+    (…, 2N), standardized per component like every inverse model's; output (…, M) in the
+    model's standardized control units. The image's 2-D structure gives one small stencil
+    shared over the frame, where an MLP on 2N = 6 146 inputs would need 1.6 M weights in its
+    first layer alone.
+
+    Parameters
+    ----------
+    frames : (C, H, W)
+        The frame at the start of every observation (channel-major), H and W multiples of 8.
+    observation_dim : int
+        N: the frame's C·H·W components, then the extras.
+    controls : int
+        M.
+    width, hidden : int
+        Channels of the first convolution; width of the MLP head.
+    """
+
+    def __init__(self, frames: tuple[int, int, int], observation_dim: int, controls: int, width: int = 16,
+                 hidden: int = 256) -> None:
+        super().__init__()
+        C, H, W = (int(v) for v in frames)
+        if H % 8 or W % 8 or C * H * W > observation_dim:
+            raise ValueError(f"frames (C, H, W) = {tuple(frames)} must have H and W multiples of 8 and fit in the "
+                             f"observation of {observation_dim} components")
+        self.frames, self.N, self.extra = (C, H, W), int(observation_dim), int(observation_dim) - C * H * W
+        w = int(width)
+        self.conv = nn.Sequential(
+            nn.Conv2d(2 * C, w, 3, padding=1), nn.Mish(),
+            nn.Conv2d(w, 2 * w, 3, stride=2, padding=1), nn.Mish(),
+            nn.Conv2d(2 * w, 4 * w, 3, stride=2, padding=1), nn.Mish(),
+            nn.Conv2d(4 * w, 4 * w, 3, stride=2, padding=1), nn.Mish(),
+        )
+        self.head = nn.Sequential(nn.Linear(4 * w * (H // 8) * (W // 8) + 2 * self.extra, hidden), nn.Mish(),
+                                  nn.Linear(hidden, controls))
+
+    def fit_linear(self, feats: torch.Tensor, u: torch.Tensor, **_: object) -> None:
+        """No closed-form part (trained by gradient steps only); returns None."""
+        return None
+
+    def forward(self, feats: torch.Tensor) -> torch.Tensor:
+        """``(…, 2N) -> (…, M)``."""
+        lead = feats.shape[:-1]
+        x = feats.reshape(-1, 2, self.N)
+        C, H, W = self.frames
+        img = x[:, :, : C * H * W].reshape(-1, 2 * C, H, W)
+        h = self.conv(img).flatten(1)
+        out = self.head(torch.cat([h, x[:, :, C * H * W:].reshape(x.shape[0], -1)], dim=1))
+        return out.reshape(*lead, -1)
 
     def teacher_forced(self, feats: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Training call; the same as `forward` (not autoregressive, ``u`` is unused)."""

@@ -54,13 +54,18 @@ from .denoiser import DMDDenoiser, SingleDenoiser, dmd_width
 from .diffusion import Schedule, p_sample_loop
 from .execution import ClosedLoop, check_tasks, energy_cost, out_of_range
 from .gsf import run_gsf
-from .inverse import (FieldInverseDynamics, InverseDynamics, feature_dim, field_features, pair_features,
-                      resolve_inverse_model, transition_features)
+from .inverse import (CONV_KINDS, FieldInverseDynamics, FrameInverseDynamics, InverseDynamics, feature_dim, field_features,
+                      pair_features, resolve_inverse_model, transition_features)
 from .training import fit_inverse_linear, optimise, train_inverse, validation_loss, VALIDATION_SEED
 
 #: Least ``σ_min / σ_max`` of the data's input map for final guidance steps on a fully actuated
 #: system without constraint projection (see `SEDC.final_guidance_steps`).
 FINAL_STEPS_MIN_CONDITIONING = 0.1
+#: Most entries of the dense constraint matrix G ((T·c) × ((T−1)·N), `sedc.consistency`) that
+#: the consistency projection builds: the cards' underactuated systems need at most 2e5
+#: (swing39: 288 × 558); the jellyfish's 3 072 constraints per step over 20 steps would need
+#: 3.6e9, so there the projection is not applied.
+CONSISTENCY_MAX_ENTRIES = 4_000_000
 
 
 class SEDC:
@@ -90,7 +95,7 @@ class SEDC:
             raise ValueError(f"device={self.config.device!r} requested but CUDA is not available")
         self.system, self.preset, self.seed = system, preset, int(seed)
         self.device = torch.device(self.config.device)
-        N, M, T = system.state_dim, system.control_dim, system.horizon
+        N, M, T = system.observation_dim, system.control_dim, system.horizon  # N: what the model sees
         self.N, self.M, self.T = N, M, T
         cfg = self.config
         self.channels = N if cfg.dsd else N + M
@@ -109,6 +114,9 @@ class SEDC:
             if self.inverse_kind == "field-conv":
                 self.feature_shape: tuple[int, ...] = (3, N)
                 inverse: torch.nn.Module = FieldInverseDynamics(cfg.inverse_field_width)
+            elif self.inverse_kind == "frame-conv":
+                self.feature_shape = (2 * N,)
+                inverse = FrameInverseDynamics(system.frames, N, M, cfg.inverse_field_width, cfg.inverse_hidden)
             elif self.inverse_kind == "features":
                 self.feature_shape = (feature_dim(N, system.angular),)
                 inverse = InverseDynamics(self.feature_shape[0], M, cfg.inverse_hidden, cfg.inverse_layers, closed_form=True)
@@ -261,7 +269,7 @@ class SEDC:
         loss_diff = err.mean()
         if self.inverse is None:
             return loss_diff, torch.zeros((), device=self.device)
-        if self.inverse_kind == "field-conv":  # the convolution costs N times more per transition: a share of the batch
+        if self.inverse_kind in CONV_KINDS:  # a convolution costs far more per transition: a share of the batch
             n = -(-self.config.inverse_field_batch // self.T)
             y, u = y[:n], u[:n]
         un = self.standardize_u(u)
@@ -356,10 +364,12 @@ class SEDC:
         return self
 
     def simulate(self, y0: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """The true system's ``simulate(y0, u)``, counted in ``simulated_trajectories``: GSF's
-        rollout of the model's own generated controls, the only simulator use of `fit`."""
+        """The true system's observed rollout ``simulate_observed(y0, u)`` (the states
+        themselves on every system but one that observes less), counted in
+        ``simulated_trajectories``: GSF's rollout of the model's own generated controls, the
+        only simulator use of `fit`."""
         self.simulated_trajectories += int(len(y0))
-        return self.system.simulate(y0, u)
+        return self.system.simulate_observed(y0, u)
 
     def inverse_error(self, data: Trajectories, simulate: bool = False) -> dict[str, float]:
         """Error of the inverse model alone on true trajectories (empty dict with DSD off):
@@ -377,7 +387,7 @@ class SEDC:
         if simulate:
             from dynamics.metrics import target_loss
 
-            y_sim = self.system.simulate(data.y[:, 0], u_hat)
+            y_sim = self.system.simulate_observed(np.asarray(data.starts, dtype=np.float64), u_hat)
             out["inverse_open_loop_target_loss"] = float(np.mean(target_loss(y_sim[:, -1], data.y[:, -1])))
         return out
 
@@ -411,12 +421,13 @@ class SEDC:
 
     def constraints(self) -> TransitionConstraints | None:
         """The learned transition constraints of the ``N − input_rank`` unactuated directions
-        (`sedc.consistency`), or None when the data show full actuation or ``consistency`` is off."""
+        (`sedc.consistency`), or None when the data show full actuation, ``consistency`` is off,
+        or the dense constraint matrix would exceed `CONSISTENCY_MAX_ENTRIES` entries."""
         if not self.config.consistency:
             return None
         act = self._structure()
         count = self.N - act.rank
-        if count == 0:
+        if count == 0 or self.T * count * (self.T - 1) * self.N > CONSISTENCY_MAX_ENTRIES:
             return None
         if self._constraints_cache is None:
             V = torch.from_numpy(act.constraints_basis.copy())
@@ -567,7 +578,8 @@ class SEDC:
         lam = self.config.guidance_scale if guidance_scale is None else float(guidance_scale)
         if not lam >= 0 or not np.isfinite(lam):
             raise ValueError(f"guidance_scale must be a finite number >= 0; got {guidance_scale!r}")
-        y0, yf = check_tasks(self.system, y0, yf)
+        x0, yf = check_tasks(self.system, y0, yf)
+        y0 = np.asarray(self.system.observe(x0))  # what the model sees of the start (x0 itself but on the jellyfish)
         t0 = time.perf_counter()
         far = out_of_range(*(((a - self.stats["y_mean"].numpy()) / self.stats["y_std"].numpy()) for a in (y0, yf)))
         status = ["ok"] * y0.shape[0]
@@ -582,10 +594,10 @@ class SEDC:
         if execution == "open-loop":
             u = self._open_loop_controls(x, self._state_plan(x, y0s, yfs))
         else:
-            loop = ClosedLoop(plant, y0)
+            loop = ClosedLoop(plant, x0)
             with torch.no_grad():
                 for t in range(self.T):
-                    a = torch.as_tensor(loop.y, dtype=torch.float32, device=self.device)
+                    a = torch.as_tensor(np.asarray(self.system.observe(loop.y)), dtype=torch.float32, device=self.device)
                     b = torch.as_tensor(y_pred[:, t + 1], dtype=torch.float32, device=self.device)
                     u_t = self.inverse_controls(a, b).double().cpu().numpy()
                     u_t[far] = 0.0
@@ -601,7 +613,7 @@ class SEDC:
         if "y_executed" in info:
             from dynamics.metrics import target_loss
 
-            info["target_loss"] = target_loss(info["y_executed"][:, -1], yf)
+            info["target_loss"] = target_loss(np.asarray(self.system.observe(info["y_executed"][:, -1])), yf)
         info.update(
             energy=energy(u, self.system.dt, self.system.dx), status=status, execution=execution, guidance_scale=lam,
             sample_seconds=t1 - t0, execution_seconds=t2 - t1, plan_seconds=time.perf_counter() - t0,

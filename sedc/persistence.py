@@ -98,7 +98,7 @@ def load(cls: type["SEDC"], folder: str | os.PathLike, system: dynamics.ControlS
         if saved["name"] not in dynamics.names():
             raise ValueError(f"the model was trained on a hand-built system {saved['name']!r}; pass it as system=")
         system = dynamics.make(saved["name"], **saved["params"])
-    shape = (system.state_dim, system.control_dim, system.horizon)
+    shape = (system.observation_dim, system.control_dim, system.horizon)
     want = (meta["state_dim"], meta["control_dim"], meta["horizon"])
     if system.name != saved["name"] or shape != want or json.loads(json.dumps(system.params)) != saved["params"]:
         raise ValueError(

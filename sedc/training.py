@@ -25,6 +25,8 @@ from tqdm.auto import tqdm
 
 from dynamics import Trajectories
 
+from .inverse import CONV_KINDS
+
 if TYPE_CHECKING:  # pragma: no cover
     from .model import SEDC
 
@@ -154,7 +156,7 @@ def fit_inverse_linear(model: "SEDC", train: Trajectories) -> float | None:
 def train_inverse(model: "SEDC", train: Trajectories, gen: torch.Generator) -> float:
     """``inverse_steps`` Adam steps on ‖u_t − f_φ(y_t, y_{t+1})‖² alone (cosine decay to 1 % of
     ``inverse_learning_rate``), batches of ``inverse_batch`` (``inverse_field_batch`` for the
-    convolution) drawn from all (trajectory, t) pairs; returns seconds."""
+    convolutions) drawn from all (trajectory, t) pairs; returns seconds."""
     cfg = model.config
     if model.inverse is None or cfg.inverse_steps == 0:
         return 0.0
@@ -163,7 +165,7 @@ def train_inverse(model: "SEDC", train: Trajectories, gen: torch.Generator) -> f
     params = list(p for p in model.inverse.parameters() if p.requires_grad)
     opt = torch.optim.Adam(params, lr=cfg.inverse_learning_rate, foreach=True)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.inverse_steps, eta_min=0.01 * cfg.inverse_learning_rate)
-    B = min(cfg.inverse_field_batch if model.inverse_kind == "field-conv" else cfg.inverse_batch, feats.shape[0])
+    B = min(cfg.inverse_field_batch if model.inverse_kind in CONV_KINDS else cfg.inverse_batch, feats.shape[0])
     bar = tqdm(range(cfg.inverse_steps), desc=f"SEDC inverse model {model.system.name}", disable=cfg.quiet, leave=False)
     for step in bar:
         idx = torch.randint(0, feats.shape[0], (B,), generator=gen, device=model.device)

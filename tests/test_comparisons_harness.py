@@ -200,7 +200,7 @@ LEARNED = [*__import__("sedc").names(), "sedc-paper+inverse+guidance", "learned-
 def _guarded(system: dynamics.ControlSystem, phase: dict[str, str], allowed: list[int]):
     """Context manager: the system's ``simulate``, ``step`` and ``casadi_step`` raise during
     ``phase["now"]`` in ("fit", "open-loop plan"), except ``simulate`` called by SEDC's GSF
-    (`sedc.gsf.run_gsf` through `SEDC.simulate`), whose trajectories are appended to ``allowed``;
+    (`sedc.gsf.run_gsf` through `SEDC.simulate` and `ControlSystem.simulate_observed`), whose trajectories are appended to ``allowed``;
     a closed-loop plan may step its plant."""
     import contextlib
     import inspect
@@ -212,7 +212,10 @@ def _guarded(system: dynamics.ControlSystem, phase: dict[str, str], allowed: lis
         def make(name):
             def call(*args, **kw):
                 now = phase["now"]
-                callers = [(f.function, f.filename.replace("\\", "/")) for f in inspect.stack()[1:4]]
+                # the frames above this call, less `ControlSystem.simulate_observed` (SEDC simulates
+                # observations, which on every system but the jellyfish are the states)
+                callers = [(f.function, f.filename.replace("\\", "/")) for f in inspect.stack()[1:6]
+                           if not (f.function == "simulate_observed" and f.filename.replace("\\", "/").endswith("dynamics/base.py"))]
                 from_gsf = name == "simulate" and callers[0][0] == "simulate" and callers[0][1].endswith("sedc/model.py") \
                     and callers[1][0] == "run_gsf" and callers[1][1].endswith("sedc/gsf.py")
                 if now == "fit" and from_gsf:
