@@ -10,12 +10,16 @@ Parts (each with its flag; default ``--timing --grid``), one torch thread:
   intervals) at n = 64, 128, 256 cells per side: the mean thrust (`Jellyfish.thrust`) over the
   recorded intervals, its relative L2 difference per interval to the finest grid, and the
   observation's relative L2 difference to the finest grid's at the end;
+* ``--sampling``: seconds per guided diffusion step per plan of ``sedc`` at preset cpu (60 plans,
+  4 diffusion steps, weights after 2 training steps on 200 cached data trajectories: the
+  sampler's cost, not its accuracy);
 * ``--dataset N``: the wall time of ``dataset(N)`` in `default_workers` processes (no cache;
   with ``--cache`` it is written, for later runs).
 
     python bench/jellyfish.py --timing --grid
     python bench/jellyfish.py --scales 64
     python bench/jellyfish.py --dataset 2000
+    python bench/jellyfish.py --sampling
 """
 
 from __future__ import annotations
@@ -90,6 +94,20 @@ def grid(sizes: list[int]) -> None:
               f"(relative L2), the final observation by {np.linalg.norm(ob - runs[fine][1]) / np.linalg.norm(runs[fine][1]):.2e}")
 
 
+def sampling(n: int) -> None:
+    import sedc
+
+    s = dynamics.make("jellyfish", n=n)
+    data = s.dataset(200)
+    model = sedc.from_name("sedc", s, preset="cpu", seed=0, quiet=True, train_steps=2, inverse_steps=2, gsf_rounds=0,
+                           diffusion_steps=4).fit(data)
+    y0, yT = (np.asarray(data.y[:60, i], dtype=np.float64) for i in (0, -1))
+    t0 = time.perf_counter()
+    model.generate_controls(y0, yT, 1.0, seed=1, batch=60)
+    wall = time.perf_counter() - t0
+    print(f"sedc guided sampling at n = {n}: {wall:.1f} s for 4 steps of 60 plans ({wall / 240 * 1e3:.0f} ms per plan and step)")
+
+
 def dataset(count: int, n: int, cache: bool) -> None:
     s = dynamics.make("jellyfish", n=n)
     if cache:  # time the making, not a read of an earlier run's cache
@@ -110,12 +128,13 @@ def main() -> None:
     p.add_argument("--scales", type=int, default=0, metavar="K")
     p.add_argument("--grid", action="store_true")
     p.add_argument("--sizes", default="64,128,256", help="grids of --grid (default 64,128,256)")
+    p.add_argument("--sampling", action="store_true")
     p.add_argument("--dataset", type=int, default=0, metavar="N")
     p.add_argument("--cache", action="store_true", help="--dataset writes the cache (seed 0), for later runs to read")
     p.add_argument("--n", type=int, default=128, help="grid of --timing, --scales and --dataset (default 128)")
     args = p.parse_args()
     torch.set_num_threads(1)
-    if not (args.timing or args.scales or args.grid or args.dataset):
+    if not (args.timing or args.scales or args.grid or args.dataset or args.sampling):
         args.timing = args.grid = True
     if args.timing:
         timing(args.n)
@@ -123,6 +142,8 @@ def main() -> None:
         scales(args.scales, args.n)
     if args.grid:
         grid([int(v) for v in args.sizes.split(",")])
+    if args.sampling:
+        sampling(args.n)
     if args.dataset:
         dataset(args.dataset, args.n, args.cache)
 

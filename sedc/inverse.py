@@ -331,8 +331,11 @@ class FrameInverseDynamics(nn.Module):
     The two frames, stacked as 2C channels, pass a small 2-D convolutional network (zero
     padding, Mish)::
 
-        h = Conv_3(2C → w),  then three times  h ← Mish(Conv_3,stride 2(h))  (w → 2w → 4w → 4w),
+        h ← Mish(Conv_3,stride 2(h)) three times (2C → w → 2w → 4w channels, H × W → H/8 × W/8),
         u = MLP([flatten(h), e_t, e_{t+1}])  (one hidden layer of ``hidden``)
+
+    The first convolution has stride 2 as well: at full resolution its activations over every
+    transition of a guided plan batch made most of the guidance cost.
 
     with ``e`` the extra components (θ). Input: the pair features ``(y_t, y_{t+1})``
     (…, 2N), standardized per component like every inverse model's; output (…, M) in the
@@ -362,10 +365,9 @@ class FrameInverseDynamics(nn.Module):
         self.frames, self.N, self.extra = (C, H, W), int(observation_dim), int(observation_dim) - C * H * W
         w = int(width)
         self.conv = nn.Sequential(
-            nn.Conv2d(2 * C, w, 3, padding=1), nn.Mish(),
+            nn.Conv2d(2 * C, w, 3, stride=2, padding=1), nn.Mish(),
             nn.Conv2d(w, 2 * w, 3, stride=2, padding=1), nn.Mish(),
             nn.Conv2d(2 * w, 4 * w, 3, stride=2, padding=1), nn.Mish(),
-            nn.Conv2d(4 * w, 4 * w, 3, stride=2, padding=1), nn.Mish(),
         )
         self.head = nn.Sequential(nn.Linear(4 * w * (H // 8) * (W // 8) + 2 * self.extra, hidden), nn.Mish(),
                                   nn.Linear(hidden, controls))
