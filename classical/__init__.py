@@ -65,6 +65,9 @@ def _sx_step(system: ControlSystem) -> bool:
 def why_not(name: str, system: ControlSystem) -> str | None:
     """``None`` if method ``name`` applies to ``system``, else a sentence saying why not."""
     _check_method(name)
+    if system.observation_dim != system.state_dim:
+        return (f"{name} needs the state and a model of it; {system.name} shows its controllers an observation "
+                f"of {system.observation_dim} components of a {system.state_dim}-dimensional solver state")
     if name == "min-energy" and not isinstance(system, LinearSystem):
         return f"min-energy needs a LinearSystem; {system.name} is nonlinear"
     if name == "pid":

@@ -327,11 +327,11 @@ def _tasks_file(system: dynamics.ControlSystem, path: str) -> tuple[np.ndarray, 
         raise ValueError(f"--tasks-file {path}: arrays y0 and yf must be numeric, saved without pickling ({exc})") from None
     try:
         system.check_states(y0, "y0")
-        system.check_states(yf, "yf")
+        system.check_observations(yf, "yf")
     except ValueError as exc:
         raise ValueError(f"--tasks-file {path}: {exc}") from None
-    if y0.shape != yf.shape:
-        raise ValueError(f"--tasks-file {path}: y0 {y0.shape} and yf {yf.shape} differ in shape")
+    if y0.shape[0] != yf.shape[0]:
+        raise ValueError(f"--tasks-file {path}: y0 {y0.shape} and yf {yf.shape} differ in the number of tasks")
     return y0, yf
 
 

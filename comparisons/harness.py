@@ -359,13 +359,14 @@ def check_out(out: str | os.PathLike) -> Path:
 
 
 def _numpy_tasks(system: dynamics.ControlSystem, y0: Any, yf: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Validated float64 NumPy copies of the tasks (arrays, tensors or lists)."""
+    """Validated float64 NumPy copies of the tasks (arrays, tensors or lists): starts (B, N),
+    targets (B, observation_dim), the state itself on every system but the jellyfish."""
     arrays = []
     for name, x in (("y0", y0), ("yf", yf)):
-        x = system.check_states(x, name)
+        x = system.check_states(x, name) if name == "y0" else system.check_observations(x, name)
         arrays.append(np.array(x.detach().cpu() if hasattr(x, "detach") else x, dtype=np.float64))
-    if arrays[0].shape != arrays[1].shape:
-        raise ValueError(f"y0 and yf must have equal shapes; got {arrays[0].shape} and {arrays[1].shape}")
+    if arrays[0].shape[0] != arrays[1].shape[0]:
+        raise ValueError(f"y0 and yf must hold the same number of tasks; got {arrays[0].shape} and {arrays[1].shape}")
     return arrays[0], arrays[1]
 
 
@@ -548,7 +549,7 @@ class CompareRun:
                 pass
         settings = {"system": system.name, "params": system.params, "seeds": seeds, "train_size": int(train_size),
                     "preset": preset, "budget": self.budget, "n_tasks": int(y0.shape[0]),
-                    "tasks_sha256": hashlib.sha256(np.ascontiguousarray(np.stack([y0, yf])).tobytes()).hexdigest()}
+                    "tasks_sha256": hashlib.sha256(np.ascontiguousarray(y0).tobytes() + np.ascontiguousarray(yf).tobytes()).hexdigest()}
         self.store = RunStore(out, settings, names, resume) if out is not None else None
         self.names = self.store.names if self.store is not None else names
         self.system, self.y0, self.yf, self.seeds, self.train_size = system, y0, yf, seeds, int(train_size)

@@ -89,7 +89,7 @@ def draw_states_controls(system: ControlSystem, series: Mapping[str, tuple[np.nd
     one per control ``u_j(t)`` (zero-order hold, a step per interval). Beyond: the state
     profiles ``y(t_f)`` (solid) and ``y(0)`` (thin grey) over the component index, and the
     control norm ``‖u_t‖ = (dx Σ_j u_t[j]²)^{1/2}`` over time. Returns the figure."""
-    N, M = system.state_dim, system.control_dim
+    N, M = system.observation_dim, system.control_dim
     styles = method_styles(list(series))
     few_states, few_controls = N <= MAX_PANELS, M <= MAX_PANELS
     n_state_panels = N if few_states else 1
@@ -171,7 +171,7 @@ def plot_plan(system: ControlSystem, plan: Plan | Mapping[str, Plan], y0: Any = 
     if not plans or not all(isinstance(p, Plan) for p in plans.values()):
         raise ValueError(f"plot_plan needs a dynamics.Plan or a dict of them; got {type(plan).__name__}")
     y0 = None if y0 is None else np.asarray(system.check_states(y0, "y0"), dtype=np.float64)
-    yf = None if yf is None else np.asarray(system.check_states(yf, "yf"), dtype=np.float64)
+    yf = None if yf is None else np.asarray(system.check_observations(yf, "yf"), dtype=np.float64)
     series: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for name, p in plans.items():
         u = np.asarray(system.check_controls(p.u, name=f"{name}: plan.u"), dtype=np.float64)
@@ -260,7 +260,7 @@ def heatmaps(comp: "Comparison", path: Path) -> Path:
     ok = [(n, rs[0]) for n, rs in comp.results.items() if rs[0].y is not None and np.isfinite(rs[0].y).all()]
     cols = max(1, len(ok))
     fig, axes = plt.subplots(1, cols, figsize=(3.2 * cols, 3.2), squeeze=False)
-    extent = (-0.5, system.state_dim - 0.5, system.horizon * system.dt, 0)
+    extent = (-0.5, system.observation_dim - 0.5, system.horizon * system.dt, 0)
     for ax, (name, r) in zip(axes[0], ok):
         im = ax.imshow(r.y[0], aspect="auto", extent=extent, cmap="RdBu_r", interpolation="nearest")
         ax.set_title(name, fontsize=9)
@@ -276,7 +276,7 @@ def plot_comparison(comp: "Comparison", out: Path) -> list[Path]:
     or a system of 8 or more states, heatmaps.png."""
     out = Path(out)
     paths = [loss_vs_energy(comp, out / "loss_vs_energy.png"), trajectories(comp, out / "trajectories.png")]
-    if comp.system.field or comp.system.state_dim >= 8:
+    if comp.system.field or comp.system.observation_dim >= 8:
         paths.append(heatmaps(comp, out / "heatmaps.png"))
     return paths
 

@@ -267,3 +267,13 @@ def test_sedc_closed_loop_observes_the_measured_flow(system: Jellyfish, tiny_dat
     ev = dynamics.evaluate(system, x0, obs[:, -1], plan.u)
     np.testing.assert_allclose(ev["target_loss"], plan.info["target_loss"], rtol=1e-9)
     np.testing.assert_allclose(ev["y"], system.observe(plan.info["y_executed"]), atol=1e-12)
+
+
+def test_classical_methods_say_why_they_do_not_apply(system: Jellyfish) -> None:
+    import classical
+
+    for name in classical.METHODS:
+        reason = classical.why_not(name, system)
+        assert reason is not None and "observation of 3073 components" in reason
+    with pytest.raises(ValueError, match="needs the state"):
+        classical.from_name("pid", system)
