@@ -221,12 +221,11 @@ class Jellyfish(ControlSystem):
     def check_states(self, y0: Array, name: str = "y0") -> Array:
         """Validate a (B, N) batch of finite full states whose θ lies within the bounds."""
         y0 = super().check_states(y0, name)
-        th = y0[:, -1]
-        lo = bool((th < self.theta_min - 1e-9).any()) if isinstance(th, torch.Tensor) else bool(np.any(th < self.theta_min - 1e-9))
-        hi = bool((th > self.theta_max + 1e-9).any()) if isinstance(th, torch.Tensor) else bool(np.any(th > self.theta_max + 1e-9))
-        if lo or hi:
+        th = y0[:, -1].detach() if isinstance(y0, torch.Tensor) else y0[:, -1]
+        lo, hi = float(th.min()), float(th.max())
+        if lo < self.theta_min - 1e-9 or hi > self.theta_max + 1e-9:
             raise ValueError(f"{name}'s last component θ must lie in [{self.theta_min}, {self.theta_max}] rad for "
-                             f"{self.name}; got values from {float(th.min()):.4g} to {float(th.max()):.4g}")
+                             f"{self.name}; got values from {lo:.4g} to {hi:.4g}")
         return y0
 
     def check_observations(self, y: Array, name: str = "yf") -> Array:
@@ -352,10 +351,13 @@ class Jellyfish(ControlSystem):
                 obs[rows] = torch.stack(seq, dim=1).numpy()
         return x0, obs, rates[:, self.warmup:].copy()
 
-    def _sample_initial(self, rng: np.random.Generator, n: int) -> np.ndarray:  # pragma: no cover - unused
+    def _sample_initial(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """Refused: a start state is the flow after a warm-up under its own curve, so starts and
+        controls are drawn together (`curves`, `simulate_curves`), not apart as on the ODE cards."""
         raise NotImplementedError("jellyfish draws whole trajectories (see curves)")
 
-    def _sample_controls(self, rng: np.random.Generator, n: int) -> np.ndarray:  # pragma: no cover - unused
+    def _sample_controls(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """Refused, as `_sample_initial`."""
         raise NotImplementedError("jellyfish draws whole trajectories (see curves)")
 
     def _trajectories(self, rng: np.random.Generator, n: int, workers: int | None
@@ -417,9 +419,8 @@ class Jellyfish(ControlSystem):
 def _tensors(*xs: Array) -> tuple[list[torch.Tensor], bool]:
     """float64 tensors of ``xs`` (on the device of the first tensor among them) and whether
     any was a tensor (then the results stay tensors)."""
-    tensors = [x for x in xs if isinstance(x, torch.Tensor)]
-    dev = tensors[0].device if tensors else torch.device("cpu")
-    return [torch.as_tensor(x, dtype=torch.float64, device=dev) for x in xs], bool(tensors)
+    out, _, is_torch = ControlSystem._convert(*xs)  # float64 tensors, or float64 NumPy arrays
+    return [torch.as_tensor(x) for x in out], is_torch
 
 
 def default_workers() -> int:

@@ -540,8 +540,10 @@ class SEDC:
 
         Parameters
         ----------
-        y0, yf : (B, N) arrays, tensors or nested lists
-            Start and target states.
+        y0, yf : (B, N) and (B, observation_dim) arrays, tensors or nested lists
+            Start states and targets (the target is a state on every system but one that
+            observes less, `dynamics.ControlSystem.observe`; the model conditions on
+            ``observe(y0)``).
         execution : "open-loop" | "closed-loop" | None
             Overrides the configured execution for this call.
         guidance_scale : float | None

@@ -167,6 +167,12 @@ def test_bad_input_names_what_was_expected(system: Jellyfish, runs: tuple[np.nda
         system.observe(obs)
     with pytest.raises(NotImplementedError, match="CasADi"):
         system.casadi_step()
+    with pytest.raises(NotImplementedError, match="not an ODE"):
+        system.rhs(x0, u[:, 0], None)
+    with pytest.raises(NotImplementedError, match="whole trajectories"):
+        system._sample_initial(np.random.default_rng(0), 1)
+    with pytest.raises(NotImplementedError, match="whole trajectories"):
+        system._sample_controls(np.random.default_rng(0), 1)
 
 
 # ------------------------------------------------------------------ the gradient reference
