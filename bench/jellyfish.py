@@ -13,6 +13,9 @@ Parts (each with its flag; default ``--timing --grid``), one torch thread:
 * ``--sampling``: seconds per guided diffusion step per plan of ``sedc`` at preset cpu (60 plans,
   4 diffusion steps, weights after 2 training steps on 200 cached data trajectories: the
   sampler's cost, not its accuracy);
+* ``--training``: seconds per training step of each diffusion method at preset cpu (the fit with
+  12 steps less the fit with 2, over 10; 200 cached data trajectories, no GSF, one
+  inverse-model step) and its trainable parameters: what sizes the report's jellyfish unit;
 * ``--dataset N``: the wall time of ``dataset(N)`` in `default_workers` processes (no cache;
   with ``--cache`` it is written, for later runs).
 
@@ -20,6 +23,7 @@ Parts (each with its flag; default ``--timing --grid``), one torch thread:
     python bench/jellyfish.py --scales 64
     python bench/jellyfish.py --dataset 2000
     python bench/jellyfish.py --sampling
+    python bench/jellyfish.py --training
 """
 
 from __future__ import annotations
@@ -108,6 +112,27 @@ def sampling(n: int) -> None:
     print(f"sedc guided sampling at n = {n}: {wall:.1f} s for 4 steps of 60 plans ({wall / 240 * 1e3:.0f} ms per plan and step)")
 
 
+TRAINING_METHODS = ("sedc", "sedc-paper", "decision-diffuser", "decision-diffuser-toolkit", "adaptdiffuser",
+                    "adaptdiffuser-toolkit", "diffphycon", "diffphycon-toolkit")
+
+
+def training(n: int, methods: list[str]) -> None:
+    import sedc
+
+    s = dynamics.make("jellyfish", n=n)
+    data = s.dataset(200)
+    for name in methods:
+        seconds = []
+        for steps in (2, 12):
+            t0 = time.perf_counter()
+            model = sedc.from_name(name, s, preset="cpu", seed=0, quiet=True,
+                                   budget={"train_steps": steps, "inverse_steps": 1, "gsf_rounds": 0}).fit(data)
+            seconds.append(time.perf_counter() - t0)
+        params = model.num_parameters()["total"]
+        print(f"{name:26s} {(seconds[1] - seconds[0]) / 10:6.2f} s per training step, {params / 1e6:7.2f} M trainable parameters",
+              flush=True)
+
+
 def dataset(count: int, n: int, cache: bool) -> None:
     s = dynamics.make("jellyfish", n=n)
     if cache:  # time the making, not a read of an earlier run's cache
@@ -129,12 +154,14 @@ def main() -> None:
     p.add_argument("--grid", action="store_true")
     p.add_argument("--sizes", default="64,128,256", help="grids of --grid (default 64,128,256)")
     p.add_argument("--sampling", action="store_true")
+    p.add_argument("--training", action="store_true")
+    p.add_argument("--methods", default=",".join(TRAINING_METHODS), help="methods of --training")
     p.add_argument("--dataset", type=int, default=0, metavar="N")
     p.add_argument("--cache", action="store_true", help="--dataset writes the cache (seed 0), for later runs to read")
     p.add_argument("--n", type=int, default=128, help="grid of --timing, --scales and --dataset (default 128)")
     args = p.parse_args()
     torch.set_num_threads(1)
-    if not (args.timing or args.scales or args.grid or args.dataset or args.sampling):
+    if not (args.timing or args.scales or args.grid or args.dataset or args.sampling or args.training):
         args.timing = args.grid = True
     if args.timing:
         timing(args.n)
@@ -144,6 +171,8 @@ def main() -> None:
         grid([int(v) for v in args.sizes.split(",")])
     if args.sampling:
         sampling(args.n)
+    if args.training:
+        training(args.n, [m.strip() for m in args.methods.split(",") if m.strip()])
     if args.dataset:
         dataset(args.dataset, args.n, args.cache)
 

@@ -47,7 +47,8 @@ class GradientOracle:
     ``Plan.info``: ``status`` per task (``"ok"``; ``"failed: …"`` for a non-finite objective,
     whose controls are then the last finite ones), ``target_loss`` and ``energy`` per task (of
     the optimised controls, from the same simulator), ``objective`` (per task, the objective
-    after each evaluation), ``evaluations`` per task, ``plan_seconds``. ``y_pred`` is the
+    after each evaluation), ``evaluations`` per task, ``gradient_max`` (per task, the largest
+    |∂L/∂u| at the last evaluation: how far from a stationary point it stopped), ``plan_seconds``. ``y_pred`` is the
     simulated observed trajectory.
     """
 
@@ -80,15 +81,16 @@ class GradientOracle:
             loss = loss + self.energy_weight * energy(u, s.dt, s.dx).sum() / self.reference_energy
         return loss
 
-    def _solve(self, y0: torch.Tensor, yf: torch.Tensor, u0: np.ndarray) -> tuple[np.ndarray, list[float], str]:
+    def _solve(self, y0: torch.Tensor, yf: torch.Tensor, u0: np.ndarray) -> tuple[np.ndarray, list[float], str, float]:
         """One task: the best finite controls (T, M) seen, the objective at every evaluation,
-        and the status."""
+        the status, and the largest gradient component at the last evaluation."""
         u = torch.tensor(u0, dtype=torch.float64, requires_grad=True)
         opt = torch.optim.LBFGS([u], lr=1.0, max_iter=self.iterations, max_eval=int(1.25 * self.iterations),
                                 tolerance_grad=self.tolerance, tolerance_change=0.0, history_size=self.history,
                                 line_search_fn="strong_wolfe")
         seen: list[float] = []
         best = [np.inf, u.detach().clone()]
+        last_grad = [np.nan]
 
         def closure() -> torch.Tensor:
             opt.zero_grad()
@@ -98,6 +100,7 @@ class GradientOracle:
             if np.isfinite(value) and value < best[0]:
                 best[:] = [value, u.detach().clone()]
             loss.backward()
+            last_grad[0] = float(u.grad.abs().max()) if u.grad is not None else np.nan
             return loss
 
         try:
@@ -105,7 +108,7 @@ class GradientOracle:
             status = "ok" if np.isfinite(seen[-1]) else "failed: the objective became non-finite"
         except RuntimeError as exc:  # a solver error inside the line search
             status = f"failed: {exc}"
-        return best[1][0].numpy(), seen, status
+        return best[1][0].numpy(), seen, status, last_grad[0]
 
     def plan(self, y0: Any, yf: Any, u_init: Any = None) -> Plan:
         """Optimised controls ``(B, T, M)`` for starts ``y0`` (B, N) and targets ``yf``
@@ -118,15 +121,16 @@ class GradientOracle:
         B = x0.shape[0]
         u0 = np.zeros((B, s.horizon, s.control_dim)) if u_init is None else prepare_controls(s, u_init, B)
         start = time.perf_counter()
-        controls, status, curves, evaluations = np.empty_like(u0), [], [], []
+        controls, status, curves, evaluations, gradients = np.empty_like(u0), [], [], [], []
         for b in range(B):
-            best, seen, state = self._solve(torch.as_tensor(x0[b:b + 1]), torch.as_tensor(target[b:b + 1]), u0[b:b + 1])
+            best, seen, state, grad = self._solve(torch.as_tensor(x0[b:b + 1]), torch.as_tensor(target[b:b + 1]), u0[b:b + 1])
             controls[b] = best
             status.append(state)
             curves.append(seen)
             evaluations.append(len(seen))
+            gradients.append(grad)
         seconds = time.perf_counter() - start
         y = np.asarray(s.simulate_observed(x0, controls))
         info = {"status": status, "target_loss": target_loss(y[:, -1], target), "energy": energy(controls, s.dt, s.dx),
-                "objective": curves, "evaluations": evaluations, "plan_seconds": seconds}
+                "objective": curves, "evaluations": evaluations, "gradient_max": gradients, "plan_seconds": seconds}
         return Plan(u=controls, y_pred=y, info=info)

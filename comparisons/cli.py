@@ -1,6 +1,7 @@
 """Command line: ``python -m comparisons <subcommand>`` (also installed as ``sedc``).
 
-Subcommands: compare, sweep, ablate, linear-check, dmd-gamma, dmd-order, noise, additions, swing, report.
+Subcommands: compare, sweep, ablate, linear-check, dmd-gamma, dmd-order, noise, additions, swing, robustness, jellyfish,
+report.
 Run ``python -m comparisons <subcommand> --help`` for each one's options.
 
 Every usage error — argparse's own, and every bad value found before the work starts (an
@@ -288,6 +289,18 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p, "runs/robustness")
     _budget_arg(p)
 
+    p = sub.add_parser("jellyfish", help="the paper's jellyfish tables: the diffusion methods at 100 %% and 20 %% of the data, "
+                                          "and L-BFGS through the solver on a few tasks")
+    p.add_argument("--param", type=_param, action="append", default=[], metavar="KEY=VALUE",
+                   help="jellyfish card parameter, e.g. n=64")
+    p.add_argument("--methods", default=",".join(experiments.JELLYFISH_METHODS), help="methods at 100 %% of the data")
+    p.add_argument("--small-methods", default=",".join(experiments.JELLYFISH_SMALL), help="methods at 20 %% ('' for none)")
+    p.add_argument("--reference-tasks", type=_nonnegative_int, default=experiments.JELLYFISH_REFERENCE_TASKS,
+                   help=f"tasks that gradient-oracle plans (default {experiments.JELLYFISH_REFERENCE_TASKS}; 0 for none)")
+    p.add_argument("--train-size", type=_positive_int, default=None, help="training trajectories of the 100 %% row")
+    _common(p, "runs/jellyfish", RESUME_GRID)
+    _budget_arg(p)
+
     p = sub.add_parser("report", help="regenerate docs/results: every table beside the paper's numbers")
     p.add_argument("--sections", default=",".join(SECTIONS),
                    help=f"comma-separated subset of {', '.join(SECTIONS)}, or unit names such as main-kuramoto")
@@ -523,6 +536,12 @@ def _dispatch(args: argparse.Namespace, argv: Sequence[str], executor: Executor)
         methods = registry.resolve(args.methods, system)
         _ready(out, executor)
         table = experiments.noise(system, out, command, methods=methods, train_size=args.train_size, **grid)
+    elif args.command == "jellyfish":
+        system = dynamics.make("jellyfish", **dict(args.param))
+        methods, small = (registry.resolve(x, system) if x.strip() else [] for x in (args.methods, args.small_methods))
+        _ready(out, executor)
+        table = experiments.jellyfish(system, out, command, methods=methods, small_methods=small,
+                                      reference_tasks=args.reference_tasks, train_size=args.train_size, **grid)
     elif args.command == "swing":
         methods = registry.resolve(args.methods, dynamics.make("swing39"))
         _ready(out, executor)

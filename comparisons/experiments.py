@@ -29,7 +29,7 @@ import dynamics
 
 from . import methods as registry
 from .executors import Executor, Task, chosen
-from .harness import CompareRun, check_out, compare, fmt, run_compares, write_json, write_text
+from .harness import CompareRun, check_out, compare, fmt, load_controls, run_compares, write_json, write_text
 from .plots import bar_plot, line_plot, save_figure
 
 PAPER_SIZE = 20_000
@@ -262,6 +262,62 @@ def noise(system: dynamics.ControlSystem, out: Path, command: str, preset: str =
     line_plot(out / "noise.png", xs, {m: [_metric(table, r.label, m) or np.nan for r in rows] for m in methods},
               f"{system.name}: observation noise on training states (σ = 0 drawn at 1e-4)", "noise σ [state units]",
               "mean target loss [state units²]", logx=True)
+    return table
+
+
+#: The jellyfish experiment's methods at 100 % of the data (the paper's jellyfish table: SEDC,
+#: DecisionDiffuser, AdaptDiffuser, DiffPhyCon), as published and with the toolkit's planner,
+#: and SEDC closed loop.
+JELLYFISH_METHODS = ("sedc", "sedc-cl", "sedc-paper", "decision-diffuser", "adaptdiffuser", "diffphycon",
+                     "decision-diffuser-toolkit", "adaptdiffuser-toolkit", "diffphycon-toolkit")
+#: Its methods at 20 % (the paper's second jellyfish table: SEDC against DecisionDiffuser).
+JELLYFISH_SMALL = ("sedc", "decision-diffuser", "decision-diffuser-toolkit")
+#: Tasks (the first of the experiment's) that ``gradient-oracle`` plans, one L-BFGS run each.
+JELLYFISH_REFERENCE_TASKS = 4
+
+
+def jellyfish(system: dynamics.ControlSystem, out: Path, command: str, preset: str = "cpu", seeds: list[int] = [0],
+              n_tasks: int | None = None, methods: tuple[str, ...] | list[str] = JELLYFISH_METHODS,
+              small_methods: tuple[str, ...] | list[str] = JELLYFISH_SMALL, reference_tasks: int = JELLYFISH_REFERENCE_TASKS,
+              train_size: int | None = None, progress: Callable[[str], None] | None = print, jobs: int = 1, threads: int = 1,
+              budget: dict[str, Any] | None = None, resume: bool = False, executor: Executor | None = None) -> dict[str, Any]:
+    """The seed paper's two jellyfish tables, on ``system`` (a `dynamics.Jellyfish`).
+
+    Rows, all on the same ``n_tasks`` tasks (`Jellyfish.tasks` of the first seed):
+
+    * ``100%``: ``methods`` trained on ``train_size`` trajectories (default
+      `default_train_size`: 2 000 at preset cpu, the paper's 20 000 at preset paper);
+    * ``20%``: ``small_methods`` on a fifth of them (the first rows of the same stream, so
+      `Jellyfish.dataset` slices the larger cached set);
+    * ``reference``: ``gradient-oracle`` (`classical.GradientOracle`, L-BFGS through the
+      solver) on the first ``reference_tasks`` tasks (0: no such row).
+
+    Then ``flow.png`` (`plots.flow_figure`): the flow under SEDC's plan of the first task, from
+    its saved controls (the 100 % row's ``sedc``, or its first method that ran; none: no figure)."""
+    if not isinstance(system, dynamics.Jellyfish):
+        raise ValueError(f"the jellyfish experiment needs a dynamics.Jellyfish system; got {type(system).__name__}")
+    if isinstance(reference_tasks, bool) or not isinstance(reference_tasks, int) or reference_tasks < 0:
+        raise ValueError(f"reference_tasks must be an int >= 0; got {reference_tasks!r}")
+    n = _tasks(n_tasks, preset)
+    size = default_train_size(system, preset) if train_size is None else int(train_size)
+    if size < 10:
+        raise ValueError(f"train_size must be at least 10 (its fifth trains the 20 % row); got {size}")
+    y0, yf = system.tasks(n, seed=seeds[0])
+    rows = [Row("100%", system, list(methods), size, tasks=(y0, yf), extra={"fraction": 1.0}),
+            Row("20%", system, list(small_methods), size // 5, tasks=(y0, yf), extra={"fraction": 0.2})]
+    rows = [row for row in rows if row.methods]
+    k = min(reference_tasks, n)
+    if k:
+        rows.append(Row("reference", system, ["gradient-oracle"], size, tasks=(y0[:k], yf[:k]), extra={"tasks": k}))
+    table = run_grid("jellyfish", rows, out, command, preset, seeds, n, seeds[0], progress, jobs, threads, budget, resume, executor)
+    from .plots import flow_figure
+
+    done = table["rows"].get("100%", {}).get("methods", {})
+    ran = [m for m in ("sedc", *methods) if done.get(m, {}).get("status") == "ok" and (out / "100%" / "controls" / f"{m}.npz").exists()]
+    if ran:
+        saved = load_controls(out / "100%" / "controls" / f"{ran[0]}.npz")
+        flow_figure(system, saved["y0"][0], saved["u"][0], saved["yf"][0], out / "flow.png",
+                    f"{system.name}: the flow under {ran[0]}'s plan of task 0 (target loss {float(saved['target_loss'][0]):.3g})")
     return table
 
 

@@ -277,14 +277,46 @@ def _jsonable(x: Any) -> Any:
     return str(x)
 
 
+#: File of the full task starts beside the methods' controls files of an observed system.
+SHARED_STARTS = "y0.npy"
+
+
 def save_controls(path: Path, result: MethodResult, y0: np.ndarray, yf: np.ndarray) -> None:
-    """``controls/<method>.npz``: y0, yf, u, the re-simulated y, and per-task scores."""
-    arrays = {"y0": y0, "yf": yf}
+    """``controls/<method>.npz``: y0, yf, u, the re-simulated y, and per-task scores.
+
+    Where the tasks' starts are full states wider than the targets (an observed system such
+    as the jellyfish, whose y0 is a 49 153-component flow and whose y an observation
+    trajectory), the starts are written once per folder as ``controls/y0.npy`` (float64; the
+    same bytes for every method) instead of into each file, and the file keeps ``y_final``,
+    the re-simulated final observations (B, observation_dim), instead of ``y``: a jellyfish
+    method's file is then 1 MB instead of 18. `load_controls` reads both layouts."""
+    arrays = {"yf": yf}
+    observed = y0.shape[-1] != yf.shape[-1]
+    if observed:
+        starts = path.parent / SHARED_STARTS
+        if not starts.exists() or not np.array_equal(np.load(starts), y0):
+            atomic_write(starts, lambda tmp: np.save(tmp, np.asarray(y0, dtype=np.float64)))
+    else:
+        arrays["y0"] = y0
     for key in ("u", "y", "target_loss", "energy"):
         value = getattr(result, key)
         if value is not None:
-            arrays[key] = value
+            if key == "y" and observed:
+                arrays["y_final"] = np.asarray(value)[:, -1]
+            else:
+                arrays[key] = value
     atomic_write(path, lambda tmp: np.savez(tmp, **arrays))
+
+
+def load_controls(path: Path) -> dict[str, np.ndarray]:
+    """The arrays of a ``controls/<method>.npz`` (`save_controls`), with ``y0`` taken from the
+    folder's shared ``y0.npy`` where the file has none (an observed system)."""
+    path = Path(path)
+    with np.load(path, allow_pickle=False) as f:
+        arrays = {k: f[k] for k in f.files}
+    if "y0" not in arrays and (path.parent / SHARED_STARTS).exists():
+        arrays["y0"] = np.load(path.parent / SHARED_STARTS)
+    return arrays
 
 
 def fmt(mean: float | None, se: float | None) -> str:
@@ -388,7 +420,7 @@ def _json_round(obj: Any) -> Any:
 #: it again (`RunStore.result`).
 TASK_LOST = "failed: task did not finish: "
 #: The entries of a result's ``info`` that run.json keeps (what the summary reads).
-KEPT_INFO = ("shared_training", "simulated_trajectories", "simulator_access", "parameters", "gsf")
+KEPT_INFO = ("shared_training", "simulated_trajectories", "simulator_access", "parameters", "gsf", "evaluations", "gradient_max")
 
 
 class RunStore:
@@ -397,8 +429,8 @@ class RunStore:
     ``run.json`` records the run's settings (system, parameters, seeds, training size,
     preset, budget, a SHA-256 of the tasks), its methods and every finished (seed, method)
     result: status, times and per-task scores. Each finished method of the first seed also
-    leaves ``controls/<method>.npz`` (y0, yf, u, y, target_loss, energy), and every method
-    finished for all seeds has its row in ``results.json`` and ``results.md``. Every write is
+    leaves ``controls/<method>.npz`` (y0, yf, u, y, target_loss, energy; an observed system's
+    starts in ``controls/y0.npy``, see `save_controls`), and every method finished for all seeds has its row in ``results.json`` and ``results.md``. Every write is
     atomic, so an interrupted run leaves whole files.
 
     A fresh run (``resume=False``) first removes what an earlier compare run left in the
@@ -463,6 +495,8 @@ class RunStore:
             (self.out / name).unlink(missing_ok=True)
         for name in listed:
             (self.out / "controls" / f"{name}.npz").unlink(missing_ok=True)
+        if listed:
+            (self.out / "controls" / SHARED_STARTS).unlink(missing_ok=True)
 
     def _save(self) -> None:
         write_json(self.out / "run.json", {"settings": self.settings, "methods": self.names, "results": self.records})

@@ -70,6 +70,23 @@ def _hybrid_methods() -> dict[str, Method]:
             for name, form in FORMS.items()}
 
 
+#: L-BFGS iterations per task of ``gradient-oracle`` by preset (smoke: a test's few; else the class default).
+GRADIENT_ORACLE_ITERATIONS = {"smoke": 3}
+
+
+def _reference_methods() -> dict[str, Method]:
+    """``gradient-oracle``: `classical.GradientOracle`, the controls optimised by L-BFGS through
+    the system's differentiable simulator (the true model), one task at a time. It applies to
+    every system; ``all`` leaves it out (family ``reference``), because it costs a few
+    simulations with their backward passes per iteration and task: name it."""
+    import classical
+
+    def factory(system: dynamics.ControlSystem, preset: str, seed: int) -> Any:
+        return classical.GradientOracle(system, iterations=GRADIENT_ORACLE_ITERATIONS.get(preset, 50))
+
+    return {"gradient-oracle": Method("gradient-oracle", factory, lambda system: True, "reference")}
+
+
 def lookup(name: str) -> Method | None:
     """The method ``name``: a registered one, or a composed SEDC name such as
     ``sedc-paper+inverse+guidance`` (`sedc.from_name`); None if unknown."""
@@ -83,11 +100,12 @@ def lookup(name: str) -> Method | None:
 
 def registry() -> dict[str, Method]:
     """Every known method by CLI name: SEDC and its variants first, then the classical ones,
-    then SEDC warm-starting MPC (`comparisons.hybrid`)."""
+    then SEDC warm-starting MPC (`comparisons.hybrid`), then ``gradient-oracle``."""
     methods: dict[str, Method] = {}
     methods.update(_sedc_methods())
     methods.update(_classical_methods())
     methods.update(_hybrid_methods())  # sedc-mpc: SEDC's plan warm-starting MPC (comparisons.hybrid)
+    methods.update(_reference_methods())  # gradient-oracle: L-BFGS through the simulator
     methods.update(_EXTRA)
     return methods
 
@@ -115,7 +133,7 @@ def resolve(spec: str | list[str], system: dynamics.ControlSystem) -> list[str]:
     out: list[str] = []
     for name in names:
         if name == "all":
-            out += [n for n, m in reg.items() if m.family != "extra" and m.applies(system) and n not in out]
+            out += [n for n, m in reg.items() if m.family not in ("extra", "reference") and m.applies(system) and n not in out]
             continue
         method = lookup(name)
         if method is None:

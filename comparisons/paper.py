@@ -44,11 +44,19 @@ NOISE: dict[str, tuple[float, float, float, float]] = {
     "burgers": (9.80e-5, 1.86e-4, 2.25e-4, 6.97e-4),
 }
 
-#: MPC against SEDC: (target loss, energy, seconds).
+#: MPC against SEDC: (target loss, energy, seconds). The paper's MPC plans with a forward model
+#: learned from the data, so its figures stand beside ``learned-mpc`` (not the true-model ``nmpc``).
 MPC: dict[str, dict[str, tuple[float, float, float]]] = {
-    "kuramoto": {"nmpc": (9.10e-3, 0.34, 50.0), "sedc": (8.90e-6, 14.9, 1.5)},
-    "burgers": {"nmpc": (1.89e-1, 0.001, 30.0), "sedc": (9.80e-5, 5.01, 2.5)},
-    "pendulum": {"nmpc": (4.33e-4, 1.01e-3, 1000.0), "sedc": (3.49e-4, 8.90e-4, 0.5)},
+    "kuramoto": {"learned-mpc": (9.10e-3, 0.34, 50.0), "sedc": (8.90e-6, 14.9, 1.5)},
+    "burgers": {"learned-mpc": (1.89e-1, 0.001, 30.0), "sedc": (9.80e-5, 5.01, 2.5)},
+    "pendulum": {"learned-mpc": (4.33e-4, 1.01e-3, 1000.0), "sedc": (3.49e-4, 8.90e-4, 0.5)},
+}
+
+#: The jellyfish (the paper's appendix on 2-D PDE control): target loss by data fraction and
+#: method (no energy is given).
+JELLYFISH: dict[str, dict[str, float]] = {
+    "100%": {"sedc": 1.70e-4, "decision-diffuser": 1.74e-4, "adaptdiffuser": 1.77e-4, "diffphycon": 1.77e-4},
+    "20%": {"sedc": 1.75e-4, "decision-diffuser": 4.52e-4},
 }
 
 CLAIMS = {

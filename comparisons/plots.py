@@ -315,3 +315,47 @@ def bar_plot(path: Path, groups: list[str], series: dict[str, list[float]], titl
     ax.set_title(title)
     ax.legend(fontsize=8)
     return save_figure(fig, path)
+
+
+def _pooled_vorticity(frames: np.ndarray, velocity_scale: float) -> np.ndarray:
+    """Vorticity [1/time] of pooled velocity frames (3, m, m) (u, v, p on an m × m grid of the
+    unit box, u and v divided by ``velocity_scale``): periodic central differences."""
+    m = frames.shape[-1]
+    u, v = frames[0] * velocity_scale, frames[1] * velocity_scale
+    h = 1.0 / m
+    return (np.roll(v, -1, axis=1) - np.roll(v, 1, axis=1)) / (2 * h) - (np.roll(u, -1, axis=0) - np.roll(u, 1, axis=0)) / (2 * h)
+
+
+def flow_figure(system: ControlSystem, y0: np.ndarray, u: np.ndarray, yf: np.ndarray, path: Path, title: str = "") -> Path:
+    """The jellyfish's flow under one plan: vorticity ω = ∂v/∂x − ∂u/∂y on the solver's grid
+    at t = 0, T/2 and T (the controls ``u`` (T, 1) re-simulated from the full start ``y0``
+    (N,)), the wings' outline (χ = 1/2) drawn over it; then the pooled observation's vorticity
+    at T beside the target's (``yf``, (3073,): what the target loss compares). One colour scale
+    (symmetric, the 99th percentile of |ω| over the panels) per row."""
+    n, m = system.n, system.OBSERVED
+    y = np.asarray(system.simulate(y0[None], u[None]))[0]
+    T = y.shape[0] - 1
+    times = [0, T // 2, T]
+    omega = system.vorticity(y[times])
+    chi = system.body(y[times, -1])
+    reached = system.observe(y[-1])
+    pooled = [_pooled_vorticity(o[:-1].reshape(3, m, m), system.velocity_scale) for o in (reached, yf)]
+    fig, axes = plt.subplots(1, 5, figsize=(20, 4.2))
+    lim = float(np.quantile(np.abs(omega), 0.99)) or 1.0
+    extent = (0, 1, 0, 1)
+    for ax, k, w, c in zip(axes[:3], times, omega, chi):
+        im = ax.imshow(w, origin="lower", extent=extent, cmap="RdBu_r", vmin=-lim, vmax=lim)
+        ax.contour(np.linspace(0.5 / n, 1 - 0.5 / n, n), np.linspace(0.5 / n, 1 - 0.5 / n, n), c, levels=[0.5], colors="k", linewidths=1)
+        ax.set_title(f"ω at t = {k * system.dt:.2f} (θ = {y[k, -1]:.2f} rad)")
+        ax.set_xlabel("x [box units]")
+    axes[0].set_ylabel("y [box units]")
+    fig.colorbar(im, ax=axes[2], label="vorticity [1/time]")
+    plim = float(np.quantile(np.abs(np.stack(pooled)), 0.99)) or 1.0
+    for ax, w, name in zip(axes[3:], pooled, (f"reached at T (θ = {reached[-1]:.2f})", f"target (θ = {yf[-1]:.2f})")):
+        im = ax.imshow(w, origin="lower", extent=extent, cmap="RdBu_r", vmin=-plim, vmax=plim)
+        ax.set_title(f"observed ω, {name}")
+        ax.set_xlabel("x [box units]")
+    fig.colorbar(im, ax=axes[4], label=f"pooled {m}×{m} vorticity [1/time]")
+    if title:
+        fig.suptitle(title)
+    return save_figure(fig, path)

@@ -58,32 +58,45 @@ from dynamics.metrics import evaluate
 from . import experiments, paper, robustness
 from . import methods as registry
 from .executors import Executor, LocalExecutor, Task, describe_exception, node_name
-from .harness import compare, fmt, markdown_table, write_json, write_text
+from .harness import compare, fmt, load_controls, markdown_table, write_json, write_text
 
 SECTIONS = ("main", "additions", "sweep", "ablate", "dmd-gamma", "dmd-order", "rank-deficient", "nonaffine", "noise", "linear-check",
-            "robustness")
+            "robustness", "jellyfish")
 MAIN_SYSTEMS = ("pendulum", "kuramoto", "burgers", "swing39")
 ABLATE_SYSTEMS = ("burgers", "kuramoto", "pendulum")
 NOISE_SYSTEMS = ("kuramoto", "burgers")
 ROBUSTNESS_SYSTEMS = ("kuramoto", "pendulum")
 #: Systems of the additions experiment (sedc-paper to sedc, one addition at a time).
 ADDITIONS_SYSTEMS = ("kuramoto", "pendulum", "swing39", "burgers")
-#: Methods of the main comparison: the paper's main table; SEDC's closed-loop execution (the
-#: same model: RDM and PID act on the measured state, so SEDC is compared in both executions);
-#: then the true-model NMPC and oracle (the MPC table and the summary's energy ratio). Those
-#: that do not apply to a system are left out.
-MAIN_METHODS = ("pid", "bppo", "bc", "decision-diffuser", "rdm", "diffphycon", "adaptdiffuser", "sedc", "sedc-cl", "nmpc", "oracle")
+#: Methods of the main comparison: the paper's main table; SEDC's and DecisionDiffuser's
+#: closed-loop executions (the same models: RDM, PID and the policies act on the measured state,
+#: so SEDC is compared in both executions, each against the methods of its own);
+#: then MPC on a forward model learned from the data (the paper's MPC), and the true-model NMPC
+#: and oracle (references: the MPC table and the summary's energy ratio). Those that do not
+#: apply to a system are left out.
+MAIN_METHODS = ("pid", "bppo", "bc", "decision-diffuser", "decision-diffuser-cl", "rdm", "diffphycon", "adaptdiffuser", "sedc",
+                "sedc-cl", "learned-mpc", "nmpc", "oracle")
 #: Tasks per unit where a preset's default (`experiments.TASKS`) would not fit the report's budget
 #: (the burgers oracle takes ~2.5 min per task on one core).
 #: The LEAN ablations and noise study plan every model on 20 tasks (planning a burgers model
 #: takes ~2.2 s per task on one core, ten models a unit).
+#: The jellyfish experiment plans on 20 tasks (the issue's count: each task's start is a
+#: simulated flow, and its reference, L-BFGS through the solver, takes minutes per task).
 TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 6, "ablate-burgers": 20, "noise-burgers": 20, "ablate-pendulum": 20,
-                                           "additions-burgers": 10, "additions-pendulum": 20}}
+                                           "additions-burgers": 10, "additions-pendulum": 20, "jellyfish": 20,
+                                           "jellyfish-published": 20}}
 #: Main-table methods a preset leaves out of a unit: on the 39-bus grid the true-model NMPC
 #: takes 15.5 min for 50 tasks on one core (IPOPT re-solves the shrinking-horizon problem at
 #: every step), the longest single method of the report, and the paper's MPC table has no swing
 #: column; `python -m comparisons compare --system swing39 --methods nmpc` runs it.
-LEFT_OUT: dict[str, dict[str, tuple[str, ...]]] = {"cpu": {"main-swing39": ("nmpc",)}}
+#: On the jellyfish the published forms size their U-Nets {1, 2, 4} × D with D = 256 channels
+#: (`sedc.config.SIZE_CAP`), tens of times sedc's parameters and several times its training
+#: time per step (the README's jellyfish experiment quotes both). The ``jellyfish`` unit keeps
+#: one published form, the decision diffuser (the paper's second jellyfish table is SEDC against
+#: it), and leaves the others to the unit ``jellyfish-published``, on the same tasks, so that
+#: each unit fits one sitting.
+LEFT_OUT: dict[str, dict[str, tuple[str, ...]]] = {"cpu": {"main-swing39": ("nmpc",),
+                                                           "jellyfish": ("sedc-paper", "adaptdiffuser", "diffphycon")}}
 #: Shorter training for the diffusion methods (`sedc.from_name`'s ``budget``: it replaces the
 #: preset's fields except where a method fixes them), so that the report fits a two-core machine.
 #: At preset cpu one SEDC model with GSF takes 11 min (kuramoto), 49 min (pendulum) and 61 min
@@ -101,6 +114,10 @@ LEFT_OUT: dict[str, dict[str, tuple[str, ...]]] = {"cpu": {"main-swing39": ("nmp
 REDUCED: dict[str, Any] = {"train_steps": 1000, "inverse_steps": 1200, "gsf_rounds": 1, "gsf_samples": 100, "gsf_max_steps": 200}
 LEAN: dict[str, Any] = {"train_steps": 600, "inverse_steps": 800, "gsf_rounds": 1, "gsf_samples": 50, "gsf_max_steps": 100}
 LINEAR: dict[str, Any] = {"train_steps": 1000, "inverse_steps": 1200, "gsf_samples": 100, "gsf_max_steps": 200}
+#: ``JELLY`` (the jellyfish: 3 073 observed channels, thirteen models, the published forms' U-Nets of
+#: 70-143 M parameters): 400 diffusion and 600 inverse steps, one GSF round of 32 plans and at
+#: most 60 fine-tuning steps.
+JELLY: dict[str, Any] = {"train_steps": 400, "inverse_steps": 600, "gsf_rounds": 1, "gsf_samples": 32, "gsf_max_steps": 60}
 BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
     "cpu": {
         **{u: REDUCED for u in ("main-kuramoto", "main-swing39", "sweep", "dmd-gamma", "dmd-order", "ablate-kuramoto",
@@ -109,6 +126,8 @@ BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
         **{u: LEAN for u in ("main-pendulum", "main-burgers", "ablate-pendulum", "ablate-burgers", "noise-burgers")},
         **{f"additions-{n}": REDUCED for n in ("kuramoto", "swing39")},
         **{f"additions-{n}": LEAN for n in ("pendulum", "burgers")},
+        "jellyfish": JELLY,
+        "jellyfish-published": JELLY,
     },
 }
 #: Source folders whose files enter `code_version` (the report's own text and the paper's
@@ -203,8 +222,8 @@ def _scores(folder: Path, methods: list[str], keys: tuple[str, ...] = ("target_l
     for m in methods:
         f = folder / "controls" / f"{m}.npz"
         if f.exists():
-            with np.load(f) as z:
-                out[m] = {k: z[k] for k in keys if k in z.files}
+            z = load_controls(f)
+            out[m] = {k: z[k] for k in keys if k in z}
     return out
 
 
@@ -322,7 +341,7 @@ def _main_unit(name: str) -> Unit:
 
     def findings(data: dict[str, Any], folder: Path) -> str:
         ms = data["summary"]["methods"]
-        text = _zero_line(data["summary"]) + _medians(folder, list(ms))
+        text = _zero_line(data["summary"]) + _medians(folder, list(ms)) + _energy_scale(name, data["summary"])
         sedc, dd = ms.get("sedc"), ms.get("decision-diffuser")
         if name in paper.CLAIMS and sedc and dd and sedc["status"] == dd["status"] == "ok" and dd["target_loss"]:
             change = 100 * (1 - sedc["target_loss"] / dd["target_loss"])
@@ -331,6 +350,28 @@ def _main_unit(name: str) -> Unit:
         return text
 
     return Unit(unit, "main", run, render, findings)
+
+
+def _energy_scale(name: str, summary: dict[str, Any]) -> str:
+    """The paper's energies against ours on one scale. Ours is J = Σ_t dt dx ‖u_t‖²; the
+    paper does not define its own, and its figures sit near J / dt (Σ_t dx ‖u_t‖², the same
+    controls without the time step) on some systems: per method with a paper figure, J / dt
+    beside it and their ratio (1: the same scale), then the median ratio."""
+    ref = paper.MAIN.get(name, {})
+    system = dynamics.make(summary["system"], **summary.get("params", {}))
+    rows, ratios = [], []
+    for m, s in summary["methods"].items():
+        if m in ref and s["status"] == "ok" and s["energy"] is not None:
+            theirs = ref[m][1]
+            ours = s["energy"] / system.dt
+            ratios.append(ours / theirs)
+            rows.append(f"| {m} | {s['energy']:.3g} | {ours:.3g} | {theirs:.3g} | {ours / theirs:.2g} |")
+    if not rows:
+        return ""
+    return ("\nEnergy on the paper's scale: our J = Σ_t dt dx ‖u_t‖²; the paper's figures compared with J / dt "
+            f"(dt = {system.dt:g}), the same controls without the time step. Median ratio (J / dt) ÷ paper over "
+            f"{len(ratios)} methods: {np.median(ratios):.2g} (1: the paper's energy is J / dt).\n\n"
+            "| method | J (ours) | J / dt | paper | (J / dt) ÷ paper |\n|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
 
 
 def _grid_with_paper(table: dict[str, Any], ref: Callable[[str, str], float | None]) -> str:
@@ -490,6 +531,119 @@ def _linear_render(table: dict[str, Any]) -> str:
             + f"\nThe paper on GSF: {paper.CLAIMS['gsf']}.\n")
 
 
+def _jellyfish_run(ctx: Context) -> dict[str, Any]:
+    unit = "jellyfish"
+    skip = LEFT_OUT.get(ctx.preset, {}).get(unit, ())
+    methods = [m for m in experiments.JELLYFISH_METHODS if m not in skip]
+    small = [m for m in experiments.JELLYFISH_SMALL if m not in skip]
+    flags = "" if not skip else f" --methods {','.join(methods)} --small-methods {','.join(small)}"
+    data = experiments.jellyfish(dynamics.make("jellyfish"), ctx.out / unit,
+                                 f"python -m comparisons jellyfish {ctx.common(unit)}{flags}", methods=methods,
+                                 small_methods=small, **ctx.kw(unit))
+    return {**data, "left_out": list(skip)}
+
+
+def _jellyfish_published_run(ctx: Context) -> dict[str, Any]:
+    """The published forms that the ``jellyfish`` unit leaves out at this preset, on its tasks
+    at 100 % of the data (none left out: nothing to run)."""
+    unit = "jellyfish-published"
+    methods = list(LEFT_OUT.get(ctx.preset, {}).get("jellyfish", ()))
+    if not methods:
+        return {"rows": {}, "command": "", "preset": ctx.preset, "seeds": ctx.seeds, "n_tasks": ctx.tasks(unit), "left_out": [],
+                "unit": unit}
+    data = experiments.jellyfish(dynamics.make("jellyfish"), ctx.out / unit,
+                                 f"python -m comparisons jellyfish {ctx.common(unit)} --methods {','.join(methods)} "
+                                 "--small-methods '' --reference-tasks 0", methods=methods, small_methods=[], reference_tasks=0,
+                                 **ctx.kw(unit))
+    return {**data, "left_out": [], "unit": unit}
+
+
+def _jellyfish_render(table: dict[str, Any]) -> str:
+    unit = table.get("unit", "jellyfish")
+    if unit == "jellyfish-published" and not table["rows"]:
+        return "### The published forms on the jellyfish\n\nNone left to this unit at this preset.\n"
+    head = ("## The jellyfish: 2-D flow around a flapping body" if unit == "jellyfish" else
+            "### The published forms on the jellyfish (the tasks above)")
+    lines = [head, "",
+             f"Command: `{table['command']}` — preset {table['preset']}, seeds {table['seeds']}, {table['n_tasks']} tasks "
+             "(the reference row: the first of them). Target loss on the observation (pooled, scaled u, v, p and θ); "
+             "energy Σ dt u² [rad²/time]. The paper gives target loss only."
+             + (f" The published forms {', '.join(table['left_out'])} (U-Nets tens of times larger) are in the next "
+                "table, on the same tasks (unit jellyfish-published)." if table.get("left_out") else ""), "",
+             "| row | train size | method | target loss | energy | paper target loss | ours/paper | parameters | train s | plan s | status |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for label, row in table["rows"].items():
+        ref = paper.JELLYFISH.get(label, {})
+        for m, s in row["methods"].items():
+            p = ref.get(m)
+            params = s.get("parameters")
+            lines.append(f"| {label} | {row['train_size']} | {m} | {fmt(s['target_loss'], s['target_loss_se'])} | "
+                         f"{fmt(s['energy'], s['energy_se'])} | {'—' if p is None else f'{p:.3g}'} | {_ratio(s['target_loss'], p)} | "
+                         f"{'—' if not params else f'{params / 1e6:.2f} M'} | {s['train_seconds']:.0f} | {s['plan_seconds']:.1f} | {s['status']} |")
+    figure = f"\n\n![vorticity under the first method's plan of task 0]({unit}/flow.png)\n"
+    return "\n".join(lines) + figure
+
+
+def _jellyfish_findings(table: dict[str, Any], folder: Path) -> str:
+    """Zero control; SEDC against each peer per task (paired, two standard errors) in each row;
+    each method's 20 % ÷ 100 % target loss beside the paper's; the reference tasks. For the
+    published forms' unit, SEDC is the ``jellyfish`` unit's (the same tasks)."""
+    rows = table["rows"]
+    if not rows:
+        return ""
+    scores = {label: _scores(folder / label, list(row["methods"])) for label, row in rows.items()}
+    if "sedc" not in scores.get("100%", {"sedc": None}):
+        theirs = _scores(folder.parent / "jellyfish" / "100%", ["sedc"]).get("sedc")
+        if theirs is not None and all(np.array_equal(theirs["yf"], v["yf"]) for v in scores["100%"].values()):
+            scores["100%"] = {"sedc": theirs, **scores["100%"]}
+    first = next(iter(scores.values()), {})
+    text = ""
+    if first:
+        any_method = next(iter(first.values()))
+        system = dynamics.make("jellyfish", **next(iter(rows.values())).get("params", {}))
+        y0, yf = any_method["y0"], any_method["yf"]
+        zero = evaluate(system, y0, yf, np.zeros((len(y0), system.horizon, system.control_dim)))["target_loss"]
+        text += f"Reference: zero control (u = 0) on the same tasks has target loss {zero.mean():.3g} (median {np.median(zero):.3g}).\n\n"
+    lines = ["SEDC in each execution against every other method of the same execution on the same tasks (the summary's "
+             "paired test, `paired_verdict`: d = SEDC's target loss − the other's per task; beats / loses to beyond two "
+             "standard errors of mean(d), else ties):", "", "| row | SEDC | against | verdict | mean(d) ± SE |", "|---|---|---|---|---|"]
+    for label, sc in scores.items():
+        for ours in (m for m in EXECUTIONS if m in sc):
+            for m, v in sc.items():
+                if m not in EXECUTIONS and execution_of(m) == execution_of(ours) and m not in TRUE_MODEL:
+                    word, mean, se = paired_verdict(sc[ours]["target_loss"], v["target_loss"])
+                    lines.append(f"| {label} | {ours} | {m} | {word} | {mean:.3g} ± {se:.2g} |")
+    text += "\n".join(lines) + "\n\n" if len(lines) > 4 else ""
+    if "100%" in rows and "20%" in rows:
+        both = [m for m in rows["20%"]["methods"] if m in rows["100%"]["methods"]]
+        cells = []
+        for m in both:
+            a, b = rows["20%"]["methods"][m], rows["100%"]["methods"][m]
+            ours = f"{a['target_loss'] / b['target_loss']:.3g}" if a["status"] == b["status"] == "ok" and b["target_loss"] else "—"
+            theirs = paper.JELLYFISH["20%"].get(m), paper.JELLYFISH["100%"].get(m)
+            cells.append(f"{m} {ours}" + (f" (paper {theirs[0] / theirs[1]:.3g})" if None not in theirs else ""))
+        text += "Target loss at 20 % ÷ at 100 % of the data: " + ", ".join(cells) + ".\n\n"
+    ref = scores.get("reference", {}).get("gradient-oracle")
+    if ref is not None:
+        k = len(ref["target_loss"])
+        info = rows["reference"]["methods"]["gradient-oracle"]
+        parts = [f"{m} {v['target_loss'][:k].mean():.3g}" for m, v in scores.get("100%", {}).items()]
+        try:
+            rec = json.loads((folder / "reference" / "run.json").read_text())["results"][str(table["seeds"][0])]["gradient-oracle"]["info"]
+            limit = int(1.25 * registry.GRADIENT_ORACLE_ITERATIONS.get(table["preset"], 50))
+            at_limit = sum(e >= limit for e in rec["evaluations"])
+            how = (f"; it stopped after {', '.join(map(str, rec['evaluations']))} evaluations (the limit: {limit}, reached on "
+                   f"{at_limit} of {k} tasks, so those are not converged) with the largest gradient component "
+                   f"{', '.join(f'{g:.2g}' for g in rec['gradient_max'])} at the last")
+        except (OSError, ValueError, KeyError, TypeError):
+            how = ""
+        text += (f"The true-model reference (`gradient-oracle`: L-BFGS through the solver from u = 0) on the first {k} tasks: "
+                 f"target loss {ref['target_loss'].mean():.3g} (per task: {', '.join(f'{x:.3g}' for x in ref['target_loss'])}), "
+                 f"energy {ref['energy'].mean():.3g}, {info['plan_seconds'] / max(k, 1):.0f} s per task{how}. The 100 % row's methods "
+                 f"on those tasks: {', '.join(parts)}.\n")
+    return text
+
+
 UNITS: tuple[Unit, ...] = (
     *(_main_unit(n) for n in MAIN_SYSTEMS),
     *(_additions_unit(n) for n in ADDITIONS_SYSTEMS),
@@ -504,6 +658,8 @@ UNITS: tuple[Unit, ...] = (
     *(_noise_unit(n) for n in NOISE_SYSTEMS),
     Unit("linear-check", "linear-check", _linear_run, _linear_render),
     *(_robustness_unit(n) for n in ROBUSTNESS_SYSTEMS),
+    Unit("jellyfish", "jellyfish", _jellyfish_run, _jellyfish_render, _jellyfish_findings),
+    Unit("jellyfish-published", "jellyfish", _jellyfish_published_run, _jellyfish_render, _jellyfish_findings),
 )
 SECTION_TITLES = {"main": "## Main comparison", "additions": "## SEDC as published, then the toolkit's additions one at a time",
                   "ablate": "## Ablation", "noise": "## Observation noise on training states",
@@ -530,64 +686,107 @@ TRUE_MODEL = ("nmpc", "oracle", "min-energy", "linear-mpc")
 EXECUTIONS = {"sedc": "open loop", "sedc-cl": "closed loop"}
 
 
-def _verdict(ours: dict[str, Any], rivals: dict[str, dict[str, Any]]) -> str:
-    """One execution of SEDC against the model-free baselines that ran."""
-    tl = ours["target_loss"]
+#: Methods that act on the measured state at every step (closed loop), besides every ``-cl``
+#: form; every other method applies controls planned once from the start (open loop).
+CLOSED_LOOP = ("pid", "bppo", "bc", "rdm", "nmpc", "learned-mpc", "linear-mpc", "sedc-mpc", "sedc-mpc-full", "sedc-mpc-learned")
+
+
+def execution_of(method: str) -> str:
+    """``"closed loop"`` for a method that measures the state at every step, else ``"open loop"``."""
+    return "closed loop" if method.endswith("-cl") or method in CLOSED_LOOP else "open loop"
+
+
+def paired_verdict(ours: np.ndarray, theirs: np.ndarray) -> tuple[str, float, float]:
+    """The paired test of the page: per task d = ours − theirs (target loss); ``"beats"`` when
+    mean(d) < −2 SE(d), ``"loses to"`` when mean(d) > 2 SE(d), else ``"ties"``; with mean(d)
+    and SE(d) = std(d, ddof=1)/√B. Fewer than two tasks, or unequal task counts: ``"ties"``."""
+    a, b = np.asarray(ours, dtype=np.float64), np.asarray(theirs, dtype=np.float64)
+    if a.shape != b.shape or a.size < 2:
+        return "ties", float("nan"), float("nan")
+    d = a - b
+    mean, se = float(d.mean()), float(d.std(ddof=1) / np.sqrt(d.size))
+    if mean < -2 * se:
+        return "beats", mean, se
+    if mean > 2 * se:
+        return "loses to", mean, se
+    return "ties", mean, se
+
+
+def _verdict(method: str, ms: dict[str, dict[str, Any]], scores: dict[str, dict[str, np.ndarray]]) -> str:
+    """One execution of SEDC against the model-free methods of the same execution that ran, by
+    `paired_verdict` on the per-task target loss of the saved controls."""
+    tl = ms[method]["target_loss"]
+    rivals = [m for m, s in ms.items() if m not in TRUE_MODEL and not m.startswith("sedc") and s["status"] == "ok"
+              and execution_of(m) == execution_of(method)]
     if not rivals:
-        return "no model-free baseline ran beside it"
-    best = min(rivals, key=lambda m: rivals[m]["target_loss"])
-    bl = rivals[best]["target_loss"]
-    beaten = sorted(m for m, s in rivals.items() if s["target_loss"] < tl)
-    if not beaten:
-        return f"{tl:.3g}, beats every model-free baseline; the best of them, {best}, is {bl / tl:.3g}× higher ({bl:.3g})"
-    return f"{tl:.3g}, does not beat {', '.join(beaten)}; the best, {best}, reaches {bl:.3g} ({tl / bl:.3g}× lower)"
+        return f"{tl:.3g}; no model-free method of this execution ran beside it"
+    if method not in scores:
+        return f"{tl:.3g}; not tested (its per-task scores are missing)"
+    groups: dict[str, list[str]] = {"beats": [], "ties": [], "loses to": []}
+    for m in rivals:
+        if m not in scores:
+            continue
+        word, mean, se = paired_verdict(scores[method]["target_loss"], scores[m]["target_loss"])
+        groups[word].append(f"{m} ({ms[m]['target_loss']:.3g}; d = {mean:.2g} ± {se:.2g})")
+    parts = [f"{word} {', '.join(names)}" for word, names in groups.items() if names]
+    return f"{tl:.3g}: " + "; ".join(parts) if parts else f"{tl:.3g}; its rivals' per-task scores are missing"
 
 
-def verdicts(summaries: dict[str, Any]) -> str:
-    """Per system: does SEDC (open and closed loop) beat every baseline that ran, by how much
-    (the model-free ones: learned methods and PID; then the true-model NMPC); its energy
-    against the oracle's."""
+def verdicts(summaries: dict[str, Any], folders: dict[str, Path] | None = None) -> str:
+    """Per system: SEDC in each execution against the model-free methods of the same execution
+    (learned from the same data, or PID tuned on it) by the paired test `paired_verdict` over
+    the tasks (the per-task scores of ``folders[system]/controls/``); then the true-model
+    methods' target loss, and SEDC's energy against the oracle's."""
     lines = ["## Summary", "",
-             "Target loss of SEDC in each execution against the model-free baselines (learned from the same data, or "
-             "PID tuned on it), then the true-model MPC, and SEDC's energy against the oracle's (the true-model "
-             "minimum-energy solution that reaches the target).", ""]
+             "SEDC in each execution against the model-free methods of the same execution (open loop: controls planned "
+             "once from the start; closed loop: acting on the measured state at every step), by a paired test over the "
+             "tasks: d = SEDC's target loss − the other's, per task; SEDC *beats* a method when mean(d) < −2 SE(d), "
+             "*loses to* it when mean(d) > 2 SE(d), and *ties* otherwise. Then the true-model methods, and SEDC's "
+             "energy against the oracle's (the true-model minimum-energy solution that reaches the target).", ""]
+    folders = folders or {}
     for name, summary in summaries.items():
         ms = summary["methods"]
-        runs = {m: ms[m] for m in EXECUTIONS if m in ms and ms[m]["status"] == "ok"}
+        runs = [m for m in EXECUTIONS if m in ms and ms[m]["status"] == "ok"]
         if not runs:
             status = ms.get("sedc", {}).get("status", "absent")
             lines.append(f"- **{name}**: SEDC did not run ({status}).")
             continue
-        ok = {m: s for m, s in ms.items() if not m.startswith("sedc") and m != "oracle" and s["status"] == "ok"}
-        rivals = {m: s for m, s in ok.items() if m not in TRUE_MODEL}
-        parts = [f"SEDC {EXECUTIONS[m]} {_verdict(s, rivals)}" for m, s in runs.items()]
-        text = "; ".join(parts) + "."
-        best_tl = min(s["target_loss"] for s in runs.values())
-        for m in (m for m in TRUE_MODEL if m in ok):
-            ml = ok[m]["target_loss"]
-            text += (f" The true-model {m} reaches {ml:.3g} ({'below' if ml < best_tl else 'above'} SEDC's best, at energy "
-                     f"{ok[m]['energy']:.3g}).")
+        scores = _scores(folders[name], list(ms), ("target_loss",)) if name in folders else {}
+        text = "; ".join(f"SEDC {EXECUTIONS[m]} {_verdict(m, ms, scores)}" for m in runs) + "."
+        best_tl = min(ms[m]["target_loss"] for m in runs)
+        for m in (m for m in TRUE_MODEL if m in ms and ms[m]["status"] == "ok" and m != "oracle"):
+            ml = ms[m]["target_loss"]
+            text += (f" The true-model {m} ({execution_of(m)}) reaches {ml:.3g} ({'below' if ml < best_tl else 'above'} "
+                     f"SEDC's best, at energy {ms[m]['energy']:.3g}).")
         oracle = ms.get("oracle")
         if oracle and oracle["status"] == "ok" and oracle["energy"]:
-            text += (" SEDC's energy: " + ", ".join(f"{EXECUTIONS[m]} {s['energy'] / oracle['energy']:.2f}× the oracle's"
-                                                   for m, s in runs.items())
+            text += (" SEDC's energy: " + ", ".join(f"{EXECUTIONS[m]} {ms[m]['energy'] / oracle['energy']:.2f}× the oracle's"
+                                                   for m in runs)
                      + f" ({oracle['energy']:.3g}; oracle target loss {oracle['target_loss']:.2g}).")
         lines.append(f"- **{name}**: {text}")
     return "\n".join(lines) + "\n"
 
 
 def _mpc_table(summaries: dict[str, Any]) -> str:
-    """MPC against SEDC with timings, from the main comparison."""
-    lines = ["## MPC against SEDC, with timings", "", "From the main comparison above. Seconds: train + plan for all tasks.", "",
-             "| system | method | target loss | energy | seconds | paper (loss / energy / s) |", "|---|---|---|---|---|---|"]
+    """MPC against SEDC with timings, from the main comparison: the paper's MPC (a learned
+    forward model) beside ``learned-mpc``; ``nmpc`` and the oracle as true-model references."""
+    lines = ["## MPC against SEDC, with timings", "",
+             "From the main comparison above. The paper's MPC plans with a forward model learned from the data, so its "
+             "figures stand beside `learned-mpc`; `nmpc` (receding-horizon IPOPT on the true model) and the oracle are "
+             "true-model references, with no paper figure. Seconds per task: (train + plan) ÷ tasks.", "",
+             "| system | method | model | target loss | energy | s per task | paper (loss / energy / s) |",
+             "|---|---|---|---|---|---|---|"]
     for name, summary in summaries.items():
-        for m in ("nmpc", "oracle", "sedc", "sedc-cl"):
+        n = max(int(summary.get("n_tasks") or 1), 1)
+        for m in ("learned-mpc", "nmpc", "oracle", "sedc", "sedc-cl"):
             s = summary["methods"].get(m)
             if s is None:
                 continue
             p = paper.MPC.get(name, {}).get(m)
             ref = f"{p[0]:.3g} / {p[1]:.3g} / ~{p[2]:g}" if p else "—"
-            lines.append(f"| {name} | {m} | {fmt(s['target_loss'], s['target_loss_se'])} | {fmt(s['energy'], s['energy_se'])} | {s['train_seconds'] + s['plan_seconds']:.1f} | {ref} |")
+            model = "true" if m in TRUE_MODEL else "learned"
+            lines.append(f"| {name} | {m} | {model} | {fmt(s['target_loss'], s['target_loss_se'])} | {fmt(s['energy'], s['energy_se'])} | "
+                         f"{(s['train_seconds'] + s['plan_seconds']) / n:.2f} | {ref} |")
     return "\n".join(lines) + "\n"
 
 
@@ -822,6 +1021,21 @@ def _budget_text(budget: dict[str, Any] | None) -> str:
     return ", ".join(f"{k}={v}" for k, v in budget.items()) if budget else "preset"
 
 
+def unit_settings(unit: Unit, ctx: Context) -> dict[str, Any]:
+    """What this module sets for ``unit`` that can change its numbers, beside the code version
+    (which leaves this module out): preset, seeds, tasks (`TASKS`), budget (`BUDGETS`), and for
+    a main-table unit its methods (`MAIN_METHODS` less `LEFT_OUT`). A unit's record keeps them,
+    and ``--resume`` reruns a unit whose settings differ from the record's."""
+    settings: dict[str, Any] = {"preset": ctx.preset, "seeds": list(ctx.seeds), "n_tasks": ctx.tasks(unit.name),
+                                "budget": ctx.budget(unit.name)}
+    skip = LEFT_OUT.get(ctx.preset, {}).get(unit.name, ())
+    if unit.section == "main":
+        settings["methods"] = [m for m in MAIN_METHODS if m not in skip]
+    elif skip:
+        settings["left_out"] = list(skip)
+    return settings
+
+
 def _load_record(path: Path, settings: dict[str, Any], version: str) -> dict[str, Any] | None:
     if not path.exists():
         return None
@@ -944,7 +1158,7 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
     failed: dict[str, str] = {}
     pending: list[tuple[Unit, dict[str, Any]]] = []
     for unit in units:
-        settings = {"preset": preset, "seeds": list(seeds), "n_tasks": ctx.tasks(unit.name), "budget": ctx.budget(unit.name)}
+        settings = unit_settings(unit, ctx)
         rec = _load_record(out / "units" / f"{unit.name}.json", settings, version) if resume else None
         if rec is None:
             pending.append((unit, settings))
@@ -1038,8 +1252,10 @@ def write_page(out: Path, units: list[Unit], records: dict[str, dict[str, Any]],
           f"{records[u.name]['code_version']} |" for u in units),
         "",
     ]
-    summaries = {records[u.name]["data"]["system"]: records[u.name]["data"]["summary"] for u in units if u.section == "main"}
-    body = header + ([verdicts(summaries)] if summaries else [])
+    mains = [u for u in units if u.section == "main"]
+    summaries = {records[u.name]["data"]["system"]: records[u.name]["data"]["summary"] for u in mains}
+    folders = {records[u.name]["data"]["system"]: out / u.name for u in mains}
+    body = header + ([verdicts(summaries, folders)] if summaries else [])
     done: set[str] = set()
     for u in units:
         if u.section in SECTION_TITLES and u.section not in done:

@@ -97,7 +97,10 @@ class Trajectories:
         return self.y.shape[0]
 
     def __getitem__(self, index: object) -> "Trajectories":
-        """Rows ``index`` (slice, integer array or boolean mask) as a new `Trajectories`."""
+        """Rows ``index`` (slice, integer array or boolean mask) as a new `Trajectories`; a
+        slice gives views of the arrays (a memory map stays one), the others copies."""
+        if isinstance(index, slice):
+            return Trajectories(self.y[index], self.u[index], None if self.x0 is None else self.x0[index])
         idx = np.arange(len(self))[index]  # type: ignore[index]
         idx = np.atleast_1d(idx)
         return Trajectories(self.y[idx], self.u[idx], None if self.x0 is None else self.x0[idx])

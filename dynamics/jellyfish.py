@@ -286,6 +286,23 @@ class Jellyfish(ControlSystem):
         out = self._pack(*self._advance(self._unpack(yy), uu[:, 0]))
         return out if is_torch else out.numpy()
 
+    def vorticity(self, y: Array) -> np.ndarray:
+        """Vorticity ω = ∂v/∂x − ∂u/∂y [1/time] of full states ``y`` (..., N) -> (..., n, n)
+        (spectral derivatives on the solver's grid; row index y, column index x)."""
+        t = torch.as_tensor(np.asarray(self.check_states(np.asarray(y, dtype=np.float64).reshape(-1, self.state_dim))))
+        grid, _, _ = self._solver(t.dtype, t.device)
+        u, v, _, _ = self._unpack(t)
+        lead = np.shape(y)[:-1]
+        return grid.vorticity(u, v).numpy().reshape(*lead, self.n, self.n)
+
+    def body(self, theta: Array) -> np.ndarray:
+        """The body's mask χ ∈ [0, 1] (1 inside the wings) at opening angles ``theta`` (...,) rad,
+        (..., n, n)."""
+        th = torch.as_tensor(np.asarray(theta, dtype=np.float64))
+        _, body, _ = self._solver(torch.float64, torch.device("cpu"))
+        chi, _, _ = body.fields(th.reshape(-1), torch.zeros(th.numel(), dtype=torch.float64))
+        return chi.numpy().reshape(*th.shape, self.n, self.n)
+
     def thrust(self, y0: Array, u: Array) -> np.ndarray:
         """Mean thrust per interval, (B, T): the −x component of the force the fluid exerts on
         the body (`flow2d.body_force`, per unit depth, box units), averaged over each interval's
@@ -388,14 +405,22 @@ class Jellyfish(ControlSystem):
         do not depend on ``workers``. Cached as float32 .npy files in a folder under
         `dynamics.cache_dir` keyed by the card's parameters, ``n`` and ``seed``, and
         memory-mapped when read; ``cache=False`` neither reads nor writes the cache.
+
+        Trajectory i has its own seed, the i-th draw of the stream of ``seed``, so
+        ``dataset(n)`` is the first n rows of ``dataset(m)`` for any m > n: where no folder of
+        ``n`` is cached but one of a larger m is (the smallest such), its first n rows are
+        returned (memory-mapped, nothing simulated or written).
         """
         n = self._check_count(n)
         folder = cache_dir() / self.cache_key("data", n, int(seed)).replace(".npz", "")
-        if cache and (folder / "u.npy").exists():
-            try:
-                return self._load(folder)
-            except (OSError, ValueError):
-                pass  # a damaged folder is made again
+        if cache:
+            for source, rows in [(folder, n), *self._larger_caches(n, int(seed))]:
+                if (source / "u.npy").exists():
+                    try:
+                        data = self._load(source)
+                    except (OSError, ValueError):
+                        continue  # a damaged folder: the next, or made again
+                    return data if rows == n else data[:n]
         x0, obs, u = self._trajectories(self._rng(seed, DATA_STREAM), n, workers)
         data = Trajectories(obs.astype(np.float32), u.astype(np.float32), x0=x0.astype(np.float32))
         if cache:
@@ -407,6 +432,17 @@ class Jellyfish(ControlSystem):
                 warnings.warn(f"could not write the dataset cache {folder} ({exc}); continuing without it "
                               "(set SEDC_CACHE_DIR to a writable folder to cache datasets)", RuntimeWarning, stacklevel=2)
         return data
+
+    def _larger_caches(self, n: int, seed: int) -> list[tuple[Path, int]]:
+        """Cached data folders of this card and ``seed`` with more than ``n`` trajectories,
+        smallest first, as (folder, size)."""
+        head, tail = self.cache_key("data", n, seed).replace(".npz", "").split(f"-n{n}-")
+        found = []
+        for path in cache_dir().glob(f"{head}-n*-{tail}"):
+            size = path.name[len(head) + 2:-len(tail) - 1]
+            if size.isdigit() and int(size) > n:
+                found.append((path, int(size)))
+        return sorted(found, key=lambda item: item[1])
 
     def _load(self, folder: Path) -> Trajectories:
         data = Trajectories(np.load(folder / "y.npy", mmap_mode="r"), np.load(folder / "u.npy", mmap_mode="r"),

@@ -65,12 +65,14 @@ class ActuationStructure:
     null_space : (M, M − r) array or None
         Orthonormal control directions no transition depends on (physical units), or None.
     A : (N, N) array
-        One-step linear drift in standardized coordinates, ``x_{t+1} ≈ A x_t + b``.
+        One-step linear drift in standardized coordinates, ``x_{t+1} ≈ A x_t + b``; (0, N)
+        when not `dense`.
     b : (N,) array
     V : (N, N) array
-        Residual eigenvectors, smallest variance first (the first N − r are the constraints).
+        Residual eigenvectors, smallest variance first (the first N − r are the constraints);
+        (N, 0) when not `dense`.
     spectrum : (N,) array
-        Residual eigenvalues, largest first.
+        Residual eigenvalues, largest first (the largest min(N, M + 1) when not `dense`).
     """
 
     rank: int
@@ -84,7 +86,7 @@ class ActuationStructure:
     @property
     def state_dim(self) -> int:
         """N."""
-        return int(self.A.shape[0])
+        return int(self.b.shape[0])
 
     @property
     def fully_actuated(self) -> bool:
@@ -96,20 +98,39 @@ class ActuationStructure:
         """``(N, N − r)``: the unactuated directions (the transition constraints' V)."""
         return self.V[:, : self.state_dim - self.rank]
 
+    @property
+    def dense(self) -> bool:
+        """Whether ``A`` and ``V`` are held (see `estimate`'s ``dense``)."""
+        return self.A.shape[0] == self.b.shape[0]
+
     @classmethod
-    def estimate(cls, x: np.ndarray, u: np.ndarray) -> "ActuationStructure":
+    def estimate(cls, x: np.ndarray, u: np.ndarray, dense: bool = True) -> "ActuationStructure":
         """From standardized state trajectories ``x (n, T+1, N)`` and physical controls
-        ``u (n, T, M)`` (float64)."""
+        ``u (n, T, M)`` (float64).
+
+        ``dense=False`` (for states too wide for the transition constraints, whose matrices
+        would not be used) keeps only what r needs: the residual covariance's largest
+        min(N, M + 1) eigenvalues (Lanczos, `scipy.sparse.linalg.eigsh`, instead of a full
+        eigendecomposition), with ``A`` of shape (0, N) and ``V`` of shape (N, 0). r is the
+        same either way: it is at most M, and the test of the module docstring reads only
+        λ_1 … λ_{M+1} below that cap. The data model's input Jacobians are fitted only where
+        the conditioning (r = N ≤ M) or the control null space (r < M) needs them."""
         x = np.asarray(x, dtype=np.float64)
         u = np.asarray(u, dtype=np.float64)
         N, M = x.shape[-1], u.shape[-1]
         X0, X1, U = x[:, :-1].reshape(-1, N), x[:, 1:].reshape(-1, N), u.reshape(-1, M)
-        A, b, vals, vecs = _drift(X0, X1)
+        A, b, vals, vecs = _drift(X0, X1, None if dense else min(N, M + 1))
         rank = min(_rank_from_spectrum(vals[::-1]), M)
-        jac = _input_jacobians(X0, U, X1, x[:, 0], u[:, 0])  # (P, N, M)
-        sv = np.linalg.svd(jac, compute_uv=False)
-        conditioning = float((sv[:, -1] / np.maximum(sv[:, 0], 1e-300)).min()) if rank == N <= M else 0.0
-        null = _null_space(jac, rank) if rank < M else None
+        conditioning, null = 0.0, None
+        if rank == N <= M or rank < M:
+            jac = _input_jacobians(X0, U, X1, x[:, 0], u[:, 0])  # (P, N, M)
+            if rank == N <= M:
+                sv = np.linalg.svd(jac, compute_uv=False)
+                conditioning = float((sv[:, -1] / np.maximum(sv[:, 0], 1e-300)).min())
+            if rank < M:
+                null = _null_space(jac, rank)
+        if not dense:
+            A, vecs = np.zeros((0, N)), np.zeros((N, 0))
         return cls(rank, conditioning, null, A, b, vecs, vals[::-1].copy())
 
     # ------------------------------------------------------------------ persistence
@@ -140,8 +161,9 @@ class ActuationStructure:
 TENSOR_KEYS = ("act_rank", "act_conditioning", "act_null", "act_null_present", "trans_A", "trans_b", "trans_V", "trans_spectrum")
 
 
-def _drift(X0: np.ndarray, X1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``(A, b, eigenvalues ascending, eigenvectors)`` of the drift fit and its residual covariance."""
+def _drift(X0: np.ndarray, X1: np.ndarray, top: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(A, b, eigenvalues ascending, eigenvectors)`` of the drift fit and its residual
+    covariance: all of them, or (``top``) only the ``top`` largest."""
     N = X0.shape[1]
     D = np.concatenate([X0, np.ones_like(X0[:, :1])], axis=1)
     # normal equations through one LU solve: bit-for-bit reproducible, where a least-squares
@@ -149,7 +171,15 @@ def _drift(X0: np.ndarray, X1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
     sol = np.linalg.solve(D.T @ D + 1e-12 * np.trace(D.T @ D) * np.eye(N + 1), D.T @ X1)  # (N+1, N)
     A, b = sol[:N].T, sol[N]
     res = X1 - X0 @ A.T - b
-    vals, vecs = np.linalg.eigh(np.cov(res.T).reshape(N, N))
+    cov = np.cov(res.T).reshape(N, N)
+    if top is not None and top < N - 1:
+        import scipy.sparse.linalg
+
+        vals, vecs = scipy.sparse.linalg.eigsh(cov, k=top, which="LA", v0=np.ones(N))
+        order = np.argsort(vals)
+        vals, vecs = vals[order], vecs[:, order]
+    else:
+        vals, vecs = np.linalg.eigh(cov)
     return A, b, np.clip(vals, 0.0, None), vecs
 
 

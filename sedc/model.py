@@ -187,7 +187,9 @@ class SEDC:
             "data_energy": torch.as_tensor(energy(data.u, self.system.dt, self.system.dx).mean(), dtype=torch.float64).reshape(1),
         }
         x = ((y - self.stats["y_mean"]) / self.stats["y_std"]).numpy()
-        self.actuation = ActuationStructure.estimate(x, data.u)
+        # the transition constraints' dense matrices only where `constraints` can use them
+        fewest = self.N - min(self.M, self.N)
+        self.actuation = ActuationStructure.estimate(x, data.u, dense=self.T * fewest * (self.T - 1) * self.N <= CONSISTENCY_MAX_ENTRIES)
         self._constraints_cache = None
 
     def _raw_features(self, y_t: torch.Tensor, y_next: torch.Tensor) -> torch.Tensor:
@@ -427,7 +429,7 @@ class SEDC:
             return None
         act = self._structure()
         count = self.N - act.rank
-        if count == 0 or self.T * count * (self.T - 1) * self.N > CONSISTENCY_MAX_ENTRIES:
+        if count == 0 or self.T * count * (self.T - 1) * self.N > CONSISTENCY_MAX_ENTRIES or not act.dense:
             return None
         if self._constraints_cache is None:
             V = torch.from_numpy(act.constraints_basis.copy())

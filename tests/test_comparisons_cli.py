@@ -203,6 +203,28 @@ def test_report_units_and_code_version() -> None:
         rep.select_units(("mian",))
 
 
+def test_report_settings_that_change_numbers_make_resume_rerun_a_unit(tmp_path, monkeypatch) -> None:
+    """`report.unit_settings` holds what the report module sets for a unit (tasks, budget, a
+    main unit's methods); a record of other settings is not kept by ``--resume``."""
+    from comparisons import report as rep
+
+    ctx = rep.Context(tmp_path, "cpu", [0], 50, 1, 1, None)
+    main, sweep = rep.select_units(("main-kuramoto",))[0], rep.select_units(("sweep",))[0]
+    before = rep.unit_settings(main, ctx)
+    assert before["methods"] == list(rep.MAIN_METHODS) and "methods" not in rep.unit_settings(sweep, ctx)
+    path = tmp_path / "units" / "main-kuramoto.json"
+    path.parent.mkdir()
+    path.write_text(json.dumps({"settings": before, "code_version": "v"}))
+    assert rep._load_record(path, before, "v") is not None and rep._load_record(path, before, "w") is None
+    monkeypatch.setitem(rep.LEFT_OUT, "cpu", {"main-kuramoto": ("pid",)})
+    left = rep.unit_settings(main, ctx)
+    assert "pid" not in left["methods"] and rep._load_record(path, left, "v") is None
+    monkeypatch.setitem(rep.BUDGETS, "cpu", {"main-kuramoto": {"train_steps": 5}})
+    monkeypatch.setitem(rep.TASKS, "cpu", {"main-kuramoto": 7})
+    changed = rep.unit_settings(main, ctx)
+    assert changed["budget"] == {"train_steps": 5} and changed["n_tasks"] == 7
+
+
 def test_report_findings_helpers(tmp_path, monkeypatch) -> None:
     from comparisons import report as rep
     from dynamics.metrics import evaluate
@@ -250,18 +272,39 @@ def test_report_findings_helpers(tmp_path, monkeypatch) -> None:
     assert "may no longer fit" not in rep._reading("sweep", "aaaaaaaaaaaa")
 
 
-def test_report_verdicts_name_each_execution_and_the_true_model_apart() -> None:
+def test_report_verdicts_pair_like_with_like_and_test_each_beat(tmp_path) -> None:
+    """The summary sets open loop against open loop and closed against closed, and says
+    "beats" only where the paired per-task test does: the page's own saved scores re-tested."""
     from comparisons import report as rep
 
-    def m(tl: float, e: float = 1.0) -> dict:
-        return {"status": "ok", "target_loss": tl, "energy": e}
+    rng = np.random.default_rng(0)
+    per_task = {"pid": 0.1 + 0.01 * rng.random(8), "rdm": 1e-8 * (1 + rng.random(8)), "decision-diffuser": 1e-5 * (1 + rng.random(8)),
+                "diffphycon": 1e-6 * (1 + rng.random(8)), "nmpc": np.full(8, 1e-20), "oracle": np.full(8, 1e-22)}
+    per_task["sedc"] = per_task["diffphycon"] + 1e-9 * rng.standard_normal(8)  # ties diffphycon, beats decision-diffuser
+    per_task["sedc-cl"] = 1e-9 * (1 + rng.random(8))  # beats pid and rdm (closed loop); never set against open loop
+    folder = tmp_path / "main-kuramoto"
+    (folder / "controls").mkdir(parents=True)
+    ms = {}
+    for m, tl in per_task.items():
+        np.savez(folder / "controls" / f"{m}.npz", target_loss=tl, energy=np.ones(8))
+        ms[m] = {"status": "ok", "target_loss": float(tl.mean()), "energy": 2.0 if m == "sedc" else 1.0}
+    text = rep.verdicts({"kuramoto": {"methods": ms}}, {"kuramoto": folder})
+    line = next(x for x in text.splitlines() if x.startswith("- **kuramoto**"))
+    open_part, closed_part = line.split("SEDC closed loop")
+    assert "beats decision-diffuser" in open_part and "ties diffphycon" in open_part
+    assert "pid" not in open_part and "rdm" not in open_part
+    assert "beats pid" in closed_part and "rdm" in closed_part.split("The true-model")[0]
+    assert "decision-diffuser" not in closed_part and "diffphycon" not in closed_part
+    assert "true-model nmpc (closed loop) reaches 1e-20 (below" in text
+    # every "beats" on the page passes the stated test on the saved scores
+    import re
 
-    ms = {"pid": m(0.1), "rdm": m(1e-8), "sedc": m(1e-6, 2.0), "sedc-cl": m(1e-9, 1.5), "nmpc": m(1e-20), "oracle": m(1e-22, 1.0)}
-    text = rep.verdicts({"kuramoto": {"methods": ms}})
-    assert "SEDC open loop 1e-06, does not beat rdm" in text
-    assert "SEDC closed loop 1e-09, beats every model-free baseline; the best of them, rdm, is 10× higher" in text
-    assert "true-model nmpc reaches 1e-20 (below" in text  # NMPC is not counted among the rivals
-    assert "open loop 2.00× the oracle's, closed loop 1.50× the oracle's" in text
+    for ours, rivals in (("sedc", open_part), ("sedc-cl", closed_part.split("The true-model")[0])):
+        for beaten in re.findall(r"beats ([^;.]+)", rivals):
+            for name in re.findall(r"([a-z][a-z0-9-]+) \(", beaten):
+                assert rep.paired_verdict(per_task[ours], per_task[name])[0] == "beats", (ours, name)
+    assert rep.paired_verdict(np.ones(3), np.ones(3) + np.array([0.1, -0.1, 0.0]))[0] == "ties"
+    assert rep.execution_of("decision-diffuser-cl") == "closed loop" and rep.execution_of("adaptdiffuser") == "open loop"
     ms["sedc"] = ms["sedc-cl"] = {"status": "failed: x", "target_loss": None, "energy": None}
     assert "SEDC did not run (failed: x)" in rep.verdicts({"kuramoto": {"methods": ms}})
 

@@ -267,7 +267,7 @@ def test_gsf_samples_open_loop_whatever_the_planning_settings() -> None:
     """GSF always plans open loop with a fixed batch: ``sedc-cl`` trained first hands ``sedc``
     (shared training) exactly the weights ``sedc`` trains alone, so their controls are equal bit
     for bit; a model with another ``plan_batch`` trains the same weights too."""
-    system = dynamics.make("pendulum")
+    system = dynamics.make("oscillator")
     y0, yf = system.tasks(3, seed=0)
     budget = {"gsf_samples": 40, "gsf_max_steps": 20, "gsf_patience": 5}
     alone = harness.compare(system, ["sedc"], 48, y0, yf, preset="smoke", progress=None, budget=budget)

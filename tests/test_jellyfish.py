@@ -41,6 +41,13 @@ def test_card_sizes_and_registry() -> None:
         dynamics.make("jellyfish", n=48)
     with pytest.raises(ValueError, match="theta_min"):
         dynamics.make("jellyfish", theta_min=1.2, theta_max=1.1)
+    # the gradient reference is a method of the command line, named, never in "all"
+    from comparisons import methods as registry
+
+    assert registry.lookup("gradient-oracle").family == "reference"
+    assert "gradient-oracle" not in registry.resolve("all", dynamics.make("oscillator"))
+    assert registry.resolve("gradient-oracle", s) == ["gradient-oracle"]
+    assert registry.build("gradient-oracle", s, preset="smoke").iterations == registry.GRADIENT_ORACLE_ITERATIONS["smoke"]
     # every other system observes its state
     k = dynamics.make("kuramoto")
     y = np.ones((2, 8))
@@ -133,6 +140,11 @@ def test_dataset_and_tasks_same_seed_same_data(system: Jellyfish, tmp_path: pyte
     np.testing.assert_allclose(obs, np.asarray(a.y), atol=1e-4 * np.abs(obs).max())
     sub = a[[0, 2]]
     assert sub.x0.shape == (2, system.state_dim) and np.array_equal(sub.x0, np.asarray(a.x0)[[0, 2]])
+    # a smaller set of the same stream is the larger cached one's first rows: sliced, not simulated
+    two = system.dataset(2, seed=4, workers=1)
+    assert isinstance(two.y, np.memmap) and len(two) == 2
+    np.testing.assert_array_equal(np.asarray(two.x0), np.asarray(a.x0)[:2])
+    np.testing.assert_array_equal(np.asarray(two.u), system.dataset(2, seed=4, cache=False, workers=1).u)
 
 
 def test_thrust_is_finite_and_the_flapping_pushes(system: Jellyfish) -> None:
@@ -267,6 +279,8 @@ def test_sedc_closed_loop_observes_the_measured_flow(system: Jellyfish, tiny_dat
 
     model = sedc.from_name("sedc-cl", system, preset="smoke", seed=0, quiet=True).fit(tiny_data)
     assert model.inverse_kind == "frame-conv"
+    # 3 073 observed channels: no dense transition constraints are estimated, none applied
+    assert not model.actuation.dense and model.constraints() is None and model.input_rank == 1
     x0, obs, _ = runs
     plan = model.plan(x0, obs[:, -1])
     assert plan.info["y_executed"].shape == (3, system.horizon + 1, system.state_dim)  # the full measured states
@@ -283,3 +297,56 @@ def test_classical_methods_say_why_they_do_not_apply(system: Jellyfish) -> None:
         assert reason is not None and "observation of 3073 components" in reason
     with pytest.raises(ValueError, match="needs the state"):
         classical.from_name("pid", system)
+
+
+def test_vorticity_and_body_mask(system: Jellyfish) -> None:
+    """ω of a solid-body rotation u = −Ω(y − ½), v = Ω(x − ½) (its periodic part: one Fourier
+    mode) is the spectral derivative's; the body mask is 1 at a wing's centre, 0 far off."""
+    n = system.n
+    x = (np.arange(n) + 0.5) / n
+    X, Y = np.meshgrid(x, x)  # rows y, columns x
+    u, v = -np.sin(2 * np.pi * Y), np.sin(2 * np.pi * X)
+    state = np.concatenate([u.ravel(), v.ravel(), np.zeros(n * n), [0.6]])
+    w = system.vorticity(state[None])[0]
+    np.testing.assert_allclose(w, 2 * np.pi * (np.cos(2 * np.pi * X) + np.cos(2 * np.pi * Y)), atol=1e-9)
+    chi = system.body(np.array([0.6, 0.3]))
+    assert chi.shape == (2, n, n) and chi.max() > 0.9 and chi.min() < 1e-6  # a wing is 2 cells thick at n = 64
+    xh, yh = system.hinge
+    cx, cy = xh + 0.5 * system.length * np.cos(0.6), yh + 0.5 * system.length * np.sin(0.6)
+    assert chi[0, int(cy * n), int(cx * n)] > 0.5 and chi[0, int(0.9 * n), int(0.05 * n)] < 1e-6
+    with pytest.raises(ValueError, match="θ must lie"):
+        system.vorticity(np.concatenate([state[:-1], [2.0]])[None])
+
+
+def test_jellyfish_experiment_end_to_end(tmp_path: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The report's jellyfish unit on a tiny card: rows at 100 % and 20 % of the data and the
+    gradient reference on the first task; every method's saved controls re-simulate to its
+    scores; the shared full starts sit once beside the controls; the flow figure is drawn."""
+    import json
+
+    from comparisons import experiments, report
+    from comparisons.harness import load_controls
+
+    monkeypatch.setenv("SEDC_CACHE_DIR", str(tmp_path / "cache"))
+    s = small(horizon=3, warmup=1, substeps=2)
+    out = tmp_path / "jf"
+    table = experiments.jellyfish(s, out, "test", preset="smoke", n_tasks=2, methods=["sedc"], small_methods=["sedc"],
+                                  reference_tasks=1, train_size=10, progress=None)
+    assert list(table["rows"]) == ["100%", "20%", "reference"]
+    assert [table["rows"][r]["train_size"] for r in table["rows"]] == [10, 2, 10]
+    for label, method in (("100%", "sedc"), ("20%", "sedc"), ("reference", "gradient-oracle")):
+        assert table["rows"][label]["methods"][method]["status"] == "ok"
+        saved = load_controls(out / label / "controls" / f"{method}.npz")
+        assert saved["y0"].shape[1] == s.state_dim and saved["yf"].shape[1] == s.observation_dim
+        with np.load(out / label / "controls" / f"{method}.npz") as raw:
+            assert "y0" not in raw.files and raw["y_final"].shape == saved["yf"].shape
+        ev = dynamics.evaluate(s, saved["y0"], saved["yf"], saved["u"])
+        np.testing.assert_allclose(ev["target_loss"], saved["target_loss"], rtol=1e-9)
+        np.testing.assert_allclose(ev["y"][:, -1], saved["y_final"], atol=1e-12)
+    assert len(load_controls(out / "reference" / "controls" / "gradient-oracle.npz")["y0"]) == 1
+    axes = json.loads(__import__("PIL.Image", fromlist=["Image"]).open(out / "flow.png").text["Axes"])
+    assert axes[0]["title"].startswith("ω at t = 0.00") and axes[-1]["title"].startswith("observed ω, target")
+    text = report._jellyfish_render(table) + report._jellyfish_findings(table, out)
+    assert "zero control" in text and "gradient-oracle" in text and "20 % ÷ at 100 %" in text
+    with pytest.raises(ValueError, match="needs a dynamics.Jellyfish"):
+        experiments.jellyfish(dynamics.make("kuramoto"), out, "test", preset="smoke")

@@ -31,14 +31,17 @@ def test_discretize_equals_exponential_formula(seed: int) -> None:
     np.testing.assert_allclose(Bd, dss.B, rtol=1e-10, atol=1e-13)
 
 
-def test_discrete_steps_match_simulation() -> None:
-    system = dynamics.make("rank_deficient")
+@pytest.mark.parametrize("name", ["rank_deficient", "oscillator"])
+def test_discrete_steps_match_simulation(name: str) -> None:
+    """RK4 (`simulate`) against the exact zero-order hold over the horizon: within 5e-10 of the
+    largest state (the README's "about 2e-10")."""
+    system = dynamics.make(name)
     Ad, Bd = system.discretize()
-    data = system.dataset(3, seed=0, cache=False)
+    data = system.dataset(20, seed=0, cache=False)
     y = data.y[:, 0]
     for t in range(system.horizon):
         y = y @ Ad.T + data.u[:, t] @ Bd.T
-        np.testing.assert_allclose(y, data.y[:, t + 1], atol=1e-9)
+        np.testing.assert_allclose(y, data.y[:, t + 1], rtol=0, atol=5e-10 * np.abs(data.y[:, t + 1]).max())
 
 
 def test_statespace_round_trip() -> None:

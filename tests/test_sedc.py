@@ -567,6 +567,15 @@ def test_actuation_structure_comes_from_the_data(name: str, rank: int, null: str
     else:
         np.testing.assert_allclose(np.abs(act.null_space[:, 0]), [2 ** -0.5, 2 ** -0.5], atol=1e-6)
         assert act.null_space[0, 0] * act.null_space[1, 0] < 0
+    # without the dense matrices (states too wide for the constraints) r and the rest agree
+    lean = sedc.ActuationStructure.estimate(x, d.u, dense=False)
+    assert not lean.dense and lean.A.shape == (0, system.state_dim) and lean.V.shape == (system.state_dim, 0)
+    assert (lean.rank, lean.conditioning) == (act.rank, act.conditioning)
+    assert (lean.null_space is None) == (act.null_space is None)
+    if act.null_space is not None:
+        np.testing.assert_allclose(np.abs(lean.null_space), np.abs(act.null_space), atol=1e-12)
+    k = min(system.state_dim, system.control_dim + 1)
+    np.testing.assert_allclose(lean.spectrum[:k], act.spectrum[:k], rtol=1e-7, atol=1e-12 * act.spectrum[0])
     # the unactuated directions hold as transition constraints on true trajectories
     if act.rank < system.state_dim:
         V = act.constraints_basis
