@@ -565,8 +565,9 @@ def _jellyfish_render(table: dict[str, Any]) -> str:
     head = ("## The jellyfish: 2-D flow around a flapping body" if unit == "jellyfish" else
             "### The published forms on the jellyfish (the tasks above)")
     lines = [head, "",
-             f"Command: `{table['command']}` — preset {table['preset']}, seeds {table['seeds']}, {table['n_tasks']} tasks "
-             "(the reference row: the first of them). Target loss on the observation (pooled, scaled u, v, p and θ); "
+             f"Command: `{table['command']}` — preset {table['preset']}, seeds {table['seeds']}, {table['n_tasks']} tasks"
+             + (" (the reference row: the first of them)" if "reference" in table["rows"] else "")
+             + ". Target loss on the observation (pooled, scaled u, v, p and θ); "
              "energy Σ dt u² [rad²/time]. The paper gives target loss only."
              + (f" The published forms {', '.join(table['left_out'])} (U-Nets tens of times larger) are in the next "
                 "table, on the same tasks (unit jellyfish-published)." if table.get("left_out") else ""), "",
@@ -632,9 +633,9 @@ def _jellyfish_findings(table: dict[str, Any], folder: Path) -> str:
             rec = json.loads((folder / "reference" / "run.json").read_text())["results"][str(table["seeds"][0])]["gradient-oracle"]["info"]
             limit = int(1.25 * registry.GRADIENT_ORACLE_ITERATIONS.get(table["preset"], 50))
             at_limit = sum(e >= limit for e in rec["evaluations"])
-            how = (f"; it stopped after {', '.join(map(str, rec['evaluations']))} evaluations (the limit: {limit}, reached on "
-                   f"{at_limit} of {k} tasks, so those are not converged) with the largest gradient component "
-                   f"{', '.join(f'{g:.2g}' for g in rec['gradient_max'])} at the last")
+            how = (f"; it stopped after {', '.join(map(str, rec['evaluations']))} evaluations (the limit: {limit}; on "
+                   f"{at_limit} of {k} tasks the limit, not the gradient tolerance, ended the run) with the largest gradient "
+                   f"component {', '.join(f'{g:.2g}' for g in rec['gradient_max'])} at the last")
         except (OSError, ValueError, KeyError, TypeError):
             how = ""
         text += (f"The true-model reference (`gradient-oracle`: L-BFGS through the solver from u = 0) on the first {k} tasks: "
