@@ -317,20 +317,12 @@ def bar_plot(path: Path, groups: list[str], series: dict[str, list[float]], titl
     return save_figure(fig, path)
 
 
-def _pooled_vorticity(frames: np.ndarray, velocity_scale: float) -> np.ndarray:
-    """Vorticity [1/time] of pooled velocity frames (3, m, m) (u, v, p on an m × m grid of the
-    unit box, u and v divided by ``velocity_scale``): periodic central differences."""
-    m = frames.shape[-1]
-    u, v = frames[0] * velocity_scale, frames[1] * velocity_scale
-    h = 1.0 / m
-    return (np.roll(v, -1, axis=1) - np.roll(v, 1, axis=1)) / (2 * h) - (np.roll(u, -1, axis=0) - np.roll(u, 1, axis=0)) / (2 * h)
-
-
 def flow_figure(system: ControlSystem, y0: np.ndarray, u: np.ndarray, yf: np.ndarray, path: Path, title: str = "") -> Path:
     """The jellyfish's flow under one plan: vorticity ω = ∂v/∂x − ∂u/∂y on the solver's grid
     at t = 0, T/2 and T (the controls ``u`` (T, 1) re-simulated from the full start ``y0``
     (N,)), the wings' outline (χ = 1/2) drawn over it; then the pooled observation's vorticity
-    at T beside the target's (``yf``, (3073,): what the target loss compares). One colour scale
+    at T beside the target's (``yf``, (3073,): what the target loss compares; `flow2d.PeriodicGrid`'s
+    spectral vorticity on the pooled grid). One colour scale
     (symmetric, the 99th percentile of |ω| over the panels) per row."""
     n, m = system.n, system.OBSERVED
     y = np.asarray(system.simulate(y0[None], u[None]))[0]
@@ -339,7 +331,12 @@ def flow_figure(system: ControlSystem, y0: np.ndarray, u: np.ndarray, yf: np.nda
     omega = system.vorticity(y[times])
     chi = system.body(y[times, -1])
     reached = system.observe(y[-1])
-    pooled = [_pooled_vorticity(o[:-1].reshape(3, m, m), system.velocity_scale) for o in (reached, yf)]
+    import torch
+
+    from dynamics.flow2d import PeriodicGrid
+
+    frames = torch.as_tensor(np.stack([reached, yf])[:, :-1].reshape(2, 3, m, m) * system.velocity_scale)
+    pooled = PeriodicGrid(m, m).vorticity(frames[:, 0], frames[:, 1]).numpy()  # spectral, on the pooled grid
     fig, axes = plt.subplots(1, 5, figsize=(20, 4.2))
     lim = float(np.quantile(np.abs(omega), 0.99)) or 1.0
     extent = (0, 1, 0, 1)
