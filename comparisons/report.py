@@ -8,7 +8,9 @@ and their ratio; a summary per system stating whether SEDC beats every baseline 
 how much, and its energy against the true-model oracle; and the time every unit took.
 
 Every number on the page comes from the units' runs; nothing is typed in except the paper's
-values (`comparisons.paper`). The systems follow this toolkit's cards, which fix details the
+values (`comparisons.paper`). The prose that reads a unit's figures lives in one file per unit,
+``comparisons/readings/<unit>.md``, whose every figure is a template field filled from the
+unit's results (`comparisons.readings`). The systems follow this toolkit's cards, which fix details the
 paper leaves open, so absolute numbers need not match the paper's.
 
 **Resuming.** Each finished unit leaves ``<out>/units/<unit>.json``: its data, its seconds,
@@ -23,9 +25,11 @@ or as tasks on an executor (``--executor ray``; `report`): the numbers are the s
 unit's record names the node it ran on, and the page's per-unit table shows it. A unit that
 fails is named on the page instead of shown, and ``--resume`` runs it.
 
-**Budget.** The main comparison runs the methods of the paper's main table, the NMPC and the
-oracle (`MAIN_METHODS`; `LEFT_OUT` drops the NMPC from swing39's at preset cpu); SEDC's
-variants appear in the ablation. `TASKS` may give a unit fewer tasks than the preset's (the
+**Budget.** The main comparison runs SEDC as published and the methods of the paper's main
+table as published, their closed-loop executions, then the toolkit's planner (`sedc` and the
+``-toolkit`` peers), the learned-model MPC, the NMPC and the oracle (`MAIN_METHODS`;
+`LEFT_OUT` drops the NMPC from swing39's at preset cpu); SEDC's variants appear in the
+ablation and the additions. `TASKS` may give a unit fewer tasks than the preset's (the
 burgers oracle takes minutes per task), and `BUDGETS` shortens its diffusion methods' training
 (`REDUCED`, `LEAN`, `LINEAR`); the page names each unit's tasks and budget, and its command
 reproduces them (``--budget FIELD=VALUE``). At preset cpu these are sized so that the report
@@ -55,7 +59,7 @@ import dynamics
 from dynamics.data import atomic_write
 from dynamics.metrics import evaluate
 
-from . import experiments, paper, robustness
+from . import experiments, paper, readings, robustness
 from . import methods as registry
 from .executors import Executor, LocalExecutor, Task, describe_exception, node_name
 from .harness import compare, fmt, load_controls, markdown_table, write_json, write_text
@@ -68,14 +72,21 @@ NOISE_SYSTEMS = ("kuramoto", "burgers")
 ROBUSTNESS_SYSTEMS = ("kuramoto", "pendulum")
 #: Systems of the additions experiment (sedc-paper to sedc, one addition at a time).
 ADDITIONS_SYSTEMS = ("kuramoto", "pendulum", "swing39", "burgers")
-#: Methods of the main comparison: the paper's main table; SEDC's and DecisionDiffuser's
-#: closed-loop executions (the same models: RDM, PID and the policies act on the measured state,
-#: so SEDC is compared in both executions, each against the methods of its own);
-#: then MPC on a forward model learned from the data (the paper's MPC), and the true-model NMPC
-#: and oracle (references: the MPC table and the summary's energy ratio). Those that do not
-#: apply to a system are left out.
-MAIN_METHODS = ("pid", "bppo", "bc", "decision-diffuser", "decision-diffuser-cl", "rdm", "diffphycon", "adaptdiffuser", "sedc",
-                "sedc-cl", "learned-mpc", "nmpc", "oracle")
+#: Methods of the main comparison, in the table's order: SEDC as published (`sedc-paper`) and the
+#: peers as published (the paper's main table), each diffusion method also in its closed-loop
+#: execution where it has one (the same model re-planning on the measured state); the
+#: baselines (PID, BPPO, BC); then the toolkit's planner: `sedc` and the peers with it
+#: (``-toolkit``); then MPC on a forward model learned from the data (the paper's MPC), and the
+#: true-model NMPC and oracle (references: the MPC table and the summary's energy ratio). Those
+#: that do not apply to a system are left out.
+MAIN_METHODS = ("sedc-paper", "sedc-paper-cl", "decision-diffuser", "decision-diffuser-cl", "diffphycon", "adaptdiffuser", "rdm",
+                "pid", "bppo", "bc",
+                "sedc", "sedc-cl", "decision-diffuser-toolkit", "decision-diffuser-toolkit-cl", "diffphycon-toolkit",
+                "adaptdiffuser-toolkit", "rdm-toolkit",
+                "learned-mpc", "nmpc", "oracle")
+#: How the main table labels a method's form (`form_of`).
+FORMS = {"published": "as published", "baseline": "baseline", "toolkit": "toolkit planner", "learned-model": "learned model",
+         "true-model": "true model"}
 #: Tasks per unit where a preset's default (`experiments.TASKS`) would not fit the report's budget
 #: (the burgers oracle takes ~2.5 min per task on one core).
 #: The LEAN ablations and noise study plan every model on 20 tasks (planning a burgers model
@@ -135,12 +146,16 @@ BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
 #: `comparisons.executors`, whose executors the tests hold to the same numbers).
 _CODE_PACKAGES = ("dynamics", "sedc", "classical", "comparisons")
 _PRESENTATION = {"comparisons/report.py", "comparisons/paper.py", "comparisons/cli.py", "comparisons/__main__.py", "comparisons/plots.py",
-                 "comparisons/executors.py"}
+                 "comparisons/executors.py", "comparisons/readings.py"}
+#: Folders of prose whose files never change a number (the readings).
+_PRESENTATION_FOLDERS = ("comparisons/readings/",)
 
 
 def code_version() -> str:
-    """First 12 hex digits of the SHA-256 over every file of `_CODE_PACKAGES` (path and bytes,
-    sorted by path; caches and the presentation modules left out)."""
+    """First 12 hex digits of the SHA-256 over every file of `_CODE_PACKAGES` (path and
+    content, sorted by path; caches, the presentation modules and the readings left out). A
+    Python file enters as its code only (`code_text`: no docstrings, comments or blank lines),
+    so a change to what a docstring says keeps every result; any other file enters as its bytes."""
     import importlib
 
     h = hashlib.sha256()
@@ -148,11 +163,42 @@ def code_version() -> str:
         root = Path(importlib.import_module(pkg).__file__).parent
         for f in sorted(root.rglob("*")):
             rel = f"{pkg}/{f.relative_to(root).as_posix()}"
-            if not f.is_file() or "__pycache__" in f.parts or f.suffix == ".pyc" or rel in _PRESENTATION:
+            if (not f.is_file() or "__pycache__" in f.parts or f.suffix == ".pyc" or rel in _PRESENTATION
+                    or rel.startswith(_PRESENTATION_FOLDERS)):
                 continue
             h.update(rel.encode())
-            h.update(f.read_bytes())
+            h.update(code_text(f.read_text()).encode() if f.suffix == ".py" else f.read_bytes())
     return h.hexdigest()[:12]
+
+
+def code_text(source: str) -> str:
+    """``source`` (Python) without its docstrings (the first string statement of the module and
+    of each class and function), its comments, trailing blanks and blank lines: what
+    `code_version` hashes. Two sources that differ only in those give the same text."""
+    import ast
+    import io
+    import tokenize
+
+    lines = source.splitlines(keepends=True)
+    offsets = [0]
+    for line in lines:
+        offsets.append(offsets[-1] + len(line))
+    def at(lineno: int, utf8_col: int) -> int:  # ast counts columns in UTF-8 bytes, tokenize in characters
+        return offsets[lineno - 1] + len(lines[lineno - 1].encode()[:utf8_col].decode())
+
+    spans: list[tuple[int, int]] = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and node.body:
+            first = node.body[0]
+            if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) and isinstance(first.value.value, str):
+                spans.append((at(first.lineno, first.col_offset), at(first.end_lineno, first.end_col_offset)))
+    for tok in tokenize.generate_tokens(io.StringIO(source).readline):
+        if tok.type == tokenize.COMMENT:
+            spans.append((offsets[tok.start[0] - 1] + tok.start[1], offsets[tok.end[0] - 1] + tok.end[1]))
+    text = source
+    for start, end in sorted(spans, reverse=True):
+        text = text[:start] + text[end:]
+    return "\n".join(line.rstrip() for line in text.splitlines() if line.strip()) + "\n"
 
 
 @dataclass(frozen=True)
@@ -328,13 +374,15 @@ def _main_unit(name: str) -> Unit:
     def render(data: dict[str, Any]) -> str:
         summary = data["summary"]
         lines = [f"### {data['system']}", "", f"Command: `{data['command']}` — {summary['n_tasks']} tasks, "
-                 f"{summary['train_size']} training trajectories.", "",
-                 "| method | target loss (ours) | energy (ours) | paper target loss | paper energy | ours/paper (loss) | train s | plan s | status |",
-                 "|---|---|---|---|---|---|---|---|---|"]
-        ref = paper.MAIN.get(data["system"], {})
+                 f"{summary['train_size']} training trajectories. The paper's figures stand beside the open-loop rows "
+                 "of its methods (its diffusion methods plan open loop) and beside its closed-loop baselines.", "",
+                 "| method | form | execution | target loss (ours) | energy (ours) | paper target loss | paper energy | "
+                 "ours/paper (loss) | train s | plan s | status |",
+                 "|---|---|---|---|---|---|---|---|---|---|---|"]
         for m, s in summary["methods"].items():
-            p = ref.get(m)
-            head = f"| {m} | {fmt(s['target_loss'], s['target_loss_se'])} | {fmt(s['energy'], s['energy_se'])} | "
+            p = paper_main(data["system"], m)
+            head = (f"| {m} | {FORMS[form_of(m)]} | {execution_of(m)} | {fmt(s['target_loss'], s['target_loss_se'])} | "
+                    f"{fmt(s['energy'], s['energy_se'])} | ")
             head += f"{p[0]:.3g} | {p[1]:.3g} | {_ratio(s['target_loss'], p[0])} | " if p else "— | — | — | "
             lines.append(head + f"{s['train_seconds']:.1f} | {s['plan_seconds']:.2f} | {s['status']} |")
         return "\n".join(lines) + "\n"
@@ -342,11 +390,13 @@ def _main_unit(name: str) -> Unit:
     def findings(data: dict[str, Any], folder: Path) -> str:
         ms = data["summary"]["methods"]
         text = _zero_line(data["summary"]) + _medians(folder, list(ms)) + _energy_scale(name, data["summary"])
-        sedc, dd = ms.get("sedc"), ms.get("decision-diffuser")
-        if name in paper.CLAIMS and sedc and dd and sedc["status"] == dd["status"] == "ok" and dd["target_loss"]:
-            change = 100 * (1 - sedc["target_loss"] / dd["target_loss"])
-            text += (f"\nMeasured: SEDC's target loss is {abs(change):.1f} % {'lower' if change >= 0 else 'higher'} than "
-                     f"DecisionDiffuser's ({sedc['target_loss']:.3g} against {dd['target_loss']:.3g}). The paper: {paper.CLAIMS[name]}.\n")
+        dd = ms.get("decision-diffuser")
+        for key, label in (("sedc-paper", "SEDC as published"), ("sedc", "The toolkit's SEDC")):
+            sedc = ms.get(key)
+            if name in paper.CLAIMS and sedc and dd and sedc["status"] == dd["status"] == "ok" and dd["target_loss"]:
+                change = 100 * (1 - sedc["target_loss"] / dd["target_loss"])
+                text += (f"\nMeasured: {label}: target loss {abs(change):.1f} % {'lower' if change >= 0 else 'higher'} than "
+                         f"DecisionDiffuser's ({sedc['target_loss']:.3g} against {dd['target_loss']:.3g}). The paper: {paper.CLAIMS[name]}.\n")
         return text
 
     return Unit(unit, "main", run, render, findings)
@@ -683,8 +733,9 @@ def select_units(names: tuple[str, ...]) -> list[Unit]:
 TRUE_MODEL = ("nmpc", "oracle", "min-energy", "linear-mpc")
 
 
-#: SEDC's executions in the main comparison, as the summary names them.
-EXECUTIONS = {"sedc": "open loop", "sedc-cl": "closed loop"}
+#: SEDC's forms and executions in the main comparison, as the summary names them.
+EXECUTIONS = {"sedc-paper": "as published, open loop", "sedc-paper-cl": "as published, closed loop", "sedc": "open loop",
+              "sedc-cl": "closed loop"}
 
 
 #: Methods that act on the measured state at every step (closed loop), besides every ``-cl``
@@ -695,6 +746,34 @@ CLOSED_LOOP = ("pid", "bppo", "bc", "rdm", "nmpc", "learned-mpc", "linear-mpc", 
 def execution_of(method: str) -> str:
     """``"closed loop"`` for a method that measures the state at every step, else ``"open loop"``."""
     return "closed loop" if method.endswith("-cl") or method in CLOSED_LOOP else "open loop"
+
+
+def form_of(method: str) -> str:
+    """A main-table method's form (a key of `FORMS`): ``"published"`` for `sedc-paper` and the
+    peers as published, ``"toolkit"`` for `sedc` and the ``-toolkit`` peers, ``"baseline"`` for
+    PID, BPPO and BC, ``"learned-model"`` for `learned-mpc`, ``"true-model"`` for `TRUE_MODEL`."""
+    base = method.removesuffix("-cl")
+    if method in TRUE_MODEL:
+        return "true-model"
+    if base == "learned-mpc":
+        return "learned-model"
+    if base in ("pid", "bppo", "bc"):
+        return "baseline"
+    if base == "sedc" or base.endswith("-toolkit") or (base.startswith("sedc") and not base.startswith("sedc-paper")):
+        return "toolkit"
+    return "published"
+
+
+def paper_main(system: str, method: str) -> tuple[float, float] | None:
+    """The paper's main-table (target loss, energy) beside ``method``'s row: the paper's figure
+    of the method it is a form of (`sedc-paper` and `sedc` both beside the paper's SEDC, a
+    ``-toolkit`` peer beside the published peer), only where the row runs the execution the
+    paper ran (its diffusion methods open loop but RDM; its baselines closed loop)."""
+    base = method.removesuffix("-toolkit")
+    base = "sedc" if base == "sedc-paper" else base
+    if method.endswith("-cl") or base not in paper.MAIN.get(system, {}):
+        return None
+    return paper.MAIN[system][base]
 
 
 def paired_verdict(ours: np.ndarray, theirs: np.ndarray) -> tuple[str, float, float]:
@@ -715,10 +794,13 @@ def paired_verdict(ours: np.ndarray, theirs: np.ndarray) -> tuple[str, float, fl
 
 def _verdict(method: str, ms: dict[str, dict[str, Any]], scores: dict[str, dict[str, np.ndarray]]) -> str:
     """One execution of SEDC against the model-free methods of the same execution that ran, by
-    `paired_verdict` on the per-task target loss of the saved controls."""
+    `paired_verdict` on the per-task target loss of the saved controls. SEDC as published
+    (``sedc-paper``) meets the published peers and the baselines; the toolkit's SEDC meets
+    every model-free method, the ``-toolkit`` peers included."""
     tl = ms[method]["target_loss"]
+    published = method.startswith("sedc-paper")
     rivals = [m for m, s in ms.items() if m not in TRUE_MODEL and not m.startswith("sedc") and s["status"] == "ok"
-              and execution_of(m) == execution_of(method)]
+              and execution_of(m) == execution_of(method) and not (published and form_of(m) == "toolkit")]
     if not rivals:
         return f"{tl:.3g}; no model-free method of this execution ran beside it"
     if method not in scores:
@@ -742,7 +824,9 @@ def verdicts(summaries: dict[str, Any], folders: dict[str, Path] | None = None) 
              "SEDC in each execution against the model-free methods of the same execution (open loop: controls planned "
              "once from the start; closed loop: acting on the measured state at every step), by a paired test over the "
              "tasks: d = SEDC's target loss − the other's, per task; SEDC *beats* a method when mean(d) < −2 SE(d), "
-             "*loses to* it when mean(d) > 2 SE(d), and *ties* otherwise. Then the true-model methods, and SEDC's "
+             "*loses to* it when mean(d) > 2 SE(d), and *ties* otherwise. SEDC as published (`sedc-paper`) meets the "
+             "published peers and the baselines; the toolkit's SEDC meets every model-free method, the peers with the "
+             "toolkit's planner (`-toolkit`) included. Then the true-model methods, and SEDC's "
              "energy against the oracle's (the true-model minimum-energy solution that reaches the target).", ""]
     folders = folders or {}
     for name, summary in summaries.items():
@@ -779,11 +863,12 @@ def _mpc_table(summaries: dict[str, Any]) -> str:
              "|---|---|---|---|---|---|---|"]
     for name, summary in summaries.items():
         n = max(int(summary.get("n_tasks") or 1), 1)
-        for m in ("learned-mpc", "nmpc", "oracle", "sedc", "sedc-cl"):
+        for m in ("learned-mpc", "nmpc", "oracle", "sedc-paper", "sedc", "sedc-cl"):
             s = summary["methods"].get(m)
             if s is None:
                 continue
-            p = paper.MPC.get(name, {}).get(m)
+            key = "sedc" if m in ("sedc-paper", "sedc") else m  # the paper's SEDC beside both open-loop SEDC rows
+            p = paper.MPC.get(name, {}).get(key)
             ref = f"{p[0]:.3g} / {p[1]:.3g} / ~{p[2]:g}" if p else "—"
             model = "true" if m in TRUE_MODEL else "learned"
             lines.append(f"| {name} | {m} | {model} | {fmt(s['target_loss'], s['target_loss_se'])} | {fmt(s['energy'], s['energy_se'])} | "
@@ -791,231 +876,19 @@ def _mpc_table(summaries: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-#: What the figures of a unit mean and why, written after looking at one run: unit -> (the
-#: code version of that run, markdown). A reading of another code version is printed with a
-#: warning that the numbers above may no longer fit it.
-READINGS: dict[str, tuple[str, str]] = {
-    "sweep": ("23dd1154e508", (
-        "the target loss falls 190× from 50 to 5000 training trajectories (1.9e-4 → 1.0e-6), and from 1000 trajectories"
-        " (20 %) on it is below the paper's full-data SEDC (8.9e-6). The 10 % and 100 % rows are the same models as the"
-        " kuramoto ablation's full SEDC (same data, seed and budget) and agree with it to the last digit. Only SEDC "
-        "runs here: the baselines' curves are not measured."
-    )),
-    "main-burgers": ("23dd1154e508", (
-        "SEDC does not beat every baseline here. Open loop (8.4e-4) it is behind RDM (2.0e-4) and DecisionDiffuser "
-        "(5.9e-4); closed loop (2.6e-4, median 1.2e-4) it is close to RDM (2.0e-4, median 1.0e-4), which also re-plans "
-        "on the measured state, but not below it; and it spends the most energy of the learned methods that reach the "
-        "target (0.61, 2.7× the oracle's 0.22). This is the budget's doing: 600 diffusion steps and one GSF round of 50"
-        " plans, where at preset cpu's full training SEDC reaches 6.9e-4 open loop and 2.1e-5 closed loop (`python "
-        "bench/sedc.py burgers`, outside this run). On burgers the input map is ill-conditioned (forcing at high "
-        "wavenumbers is damped within one interval), so SEDC's convolutional inverse model is its weak part, and "
-        "guidance gets no final descent steps there (they would find states the inverse model maps to cheap controls "
-        "the plant does not follow; `SEDC.final_guidance_steps`), so the plans stay near the data's energy. Six tasks "
-        "only: the SEs are wide (± 40 %)."
-    )),
-    "ablate-kuramoto": ("23dd1154e508", (
-        "DSD is what makes SEDC work here: without it (joint diffusion of states and controls) the plans end further "
-        "from the target than zero control (1.15 and 0.464 against 0.115) at 20-60× the energy, their generated "
-        "controls not consistent with their states (the paper: 370-610× worse without DSD; here 10^5×). DMD helps at "
-        "both sizes, clearest in the medians (7.6× at 10 %, 19× at 100 %; the paper 4.7× and 2.0× in means). GSF's one "
-        "round of 100 plans lowers the median 1.7× at 10 % and changes nothing at 100 % (identical figures: its "
-        "fine-tuning did not improve the validation loss, so the weights before it were kept), and it cannot lower the "
-        "energy, which is the oracle's (1.709) for every variant with DSD; the paper's 13 % energy cut is of plans that"
-        " spent twice its baselines' energy."
-    )),
-    "noise-kuramoto": ("23dd1154e508", (
-        "the target loss grows with the noise on the training states at every step (means 1.1e-5, 3.4e-5, 3.2e-4, "
-        "8.3e-2; medians 2.6e-8, 1.4e-6, 6.9e-5, 6.9e-2), close to the paper's at σ ≤ 0.01 (1.3×, 2.8×, 0.57×) and 26× "
-        "above it at σ = 0.1, where the plans end near zero control's 0.115 at half the oracle's energy (0.78 against "
-        "1.71). σ = 0.1 on both y_t and y_(t+1) is as large as what one step of the data's controls changes (dt·std(u) "
-        "= 0.1·√2 per phase, from the card), so the inverse model, which reads u_t off that change, sees a "
-        "signal-to-noise ratio near one and, as any regression on noisy inputs, shrinks its gain towards zero: smaller "
-        "controls, not cheaper plans (not measured one component at a time). Burgers' energy falls by as much at σ = "
-        "0.1 (−56 % against −55 % here) at a far smaller cost in target loss; why the two differ is not measured."
-    )),
-    "noise-burgers": ("23dd1154e508", (
-        "noise on the training states up to σ = 0.01 costs little (means 2.9e-3, 2.7e-3, 4.0e-3, within their SEs of "
-        "each other; medians 1.6e-3, 1.2e-3, 1.3e-3), σ = 0.1 costs 3.7× in the mean and 5.9× in the median (the paper:"
-        " 7.1× from σ = 0 to 0.1). The energy falls as the noise grows (0.56 → 0.25 at σ = 0.1, −56 %): the plans do "
-        "not get cheaper, the controls get smaller, as a regression whose inputs (here the noisy states the inverse "
-        "model reads the control from) carry noise shrinks its gain towards zero; that is the textbook effect, not "
-        "measured here one component at a time. The σ = 0 row (2000 trajectories, LEAN budget, 20 tasks) is 30× the "
-        "paper's 9.8e-5 and 3.5× the main table's open-loop SEDC (8.4e-4 on its own 6 tasks; medians 1.6e-3 and "
-        "6.8e-4)."
-    )),
-    "ablate-burgers": ("23dd1154e508", (
-        "DSD is what makes SEDC work on burgers too: without it the plans end 10-15× further from the target (0.045 and"
-        " 0.058, medians 0.034 and 0.041). DMD, at this budget (600 diffusion steps), hurts: w/o DMD is better at both "
-        "sizes (1.1e-3 against 3.0e-3 at 10 %, 1.1e-3 against 5.8e-3 at 100 %; medians 5.1e-4 against 1.4e-3 and 3.5e-4"
-        " against 9.4e-4), and its energy change is mixed: −16 % at 10 %, +38 % at 100 % (0.81 against 0.59; the main "
-        "table's oracle spends 0.22). The paper has DMD 2.2-2.3× better. On kuramoto at 1000 steps DMD helps (3.3× at "
-        "100 %, its ablation): DMD's two U-Nets and their product with y_c have more to learn than one U-Net, and 600 "
-        "steps may be too few for them (a guess: no unit runs one system at two budgets). GSF's one round of 50 plans "
-        "helps at 10 % (1.7×, energy −5 %) and changes nothing at 100 % (identical figures: its fine-tuning did not "
-        "improve the validation loss, so the weights before it were kept). More data makes full SEDC's mean worse "
-        "(5.8e-3 against 3.0e-3) but its median better (9.4e-4 against 1.4e-3): a few tasks carry the 100 % mean. The "
-        "variants with DSD are 3-59× above the paper's: the short budget, and this toolkit's Burgers card, which fixes "
-        "details the paper leaves open. Twenty tasks per row (`TASKS`): the SEs are 17-43 % of the means."
-    )),
-    "ablate-pendulum": ("23dd1154e508", (
-        "on the pendulum only DSD changes the target loss: without it (joint diffusion) the plans end at 1.0e-3 to "
-        "1.2e-3, zero control's level (8.8e-4 on the main table's tasks), 1.7-2.1×10^4 times above full SEDC. The three"
-        " variants with DSD reach the same target loss to two digits (means 5.8e-8 to 5.9e-8, medians 1.1e-8), as does "
-        "DecisionDiffuser in the main table (also a state plan plus an inverse model): the target loss is set by what "
-        "they share, the inverse model's open-loop error, which closed-loop execution removes (2.6e-9, main table), not"
-        " by the state plan, so DMD and GSF cannot show in it (the paper has them 1.8-3.2× better). What they change is"
-        " the energy, and at this budget (600 steps, one GSF round of 50 plans) for the worse: DMD raises it by 45 % at"
-        " 10 % of the data and 137 % at 100 % (full SEDC 0.0032 and 0.0067, w/o DMD 0.0022 and 0.0028), GSF by 0 % and "
-        "13 % (the paper: a 13-38 % cut). So the main table's SEDC energy (1.97× the oracle's, where DecisionDiffuser "
-        "spends 1.17×) is DMD's doing; why DMD's plans cost more here is not measured (their smoothness would say). "
-        "More data raises the energy of every variant with DSD (the same 600 steps see each trajectory a tenth as "
-        "often; whether that is the cause is not measured). Twenty tasks per row (`TASKS`)."
-    )),
-    "main-pendulum": ("23dd1154e508", (
-        "SEDC beats every baseline in both executions, but open loop only by a hair: 4.58e-8 against DecisionDiffuser's"
-        " 4.61e-8 (within one SE; medians 9.9e-9 and 1.1e-8); closed loop 2.6e-9. Both are four orders below the "
-        "paper's 3.5e-4 (on these tasks zero control already reaches 8.8e-4). SEDC spends 1.97× the oracle's energy "
-        "where DecisionDiffuser spends 1.17×: at this budget (600 steps, one GSF round of 50 plans) SEDC's additions "
-        "raise the energy instead of lowering it, as on swing39; at preset cpu's full training (`python bench/sedc.py "
-        "pendulum`, outside this run) SEDC spent 1.15×. The pendulum ablation attributes it to DMD: on its 20 tasks DMD"
-        " raises full SEDC's energy by 45 % (500 trajectories) and 137 % (5000) at the same target loss. The offline-RL"
-        " baselines (BC, BPPO) stay at zero control's level with nearly no control (energy ≤ 1.5e-5); the "
-        "joint-diffusion ones end at or above it (1.3e-3, 9.7e-4) while spending 45-60× the oracle's energy. PID ends "
-        "further from the targets than zero control (0.315) because they are not set-points: they are states the "
-        "pendulum passes through as it falls from near upright (mean |θ_f| 4.4 rad, |θ̇_f| 3.4 rad/s), and a regulator "
-        "that pulls θ to θ_f and damps θ̇ fights the swing. Its tuning knows it: every gain it tried did worse than no "
-        "control on the training tasks (cost 0.18 against 7.5e-4), and it ended below the grid's lowest ω, at Kp = 0.31"
-        " with no I or D, which still misses θ_f and θ̇_f about equally (`python bench/pid_tuning.py`, outside this "
-        "run). A grid that includes zero gain would return zero control's 8.8e-4; not changed."
-    )),
-    "main-swing39": ("23dd1154e508", (
-        "closed loop, SEDC beats every baseline by 300× (2.0e-9 against DecisionDiffuser's 6.0e-7). Open loop it does "
-        "not: 7.8e-7 is 29 % above DecisionDiffuser's, where the paper has it 60.5 % below, and it spends more (4.29 "
-        "against 3.67; the oracle 2.93). The open-loop error is uniform over the tasks (median 7.1e-7, SE 10 % of the "
-        "mean), so it is the inverse models' one-step error accumulating over 32 steps rather than a few failed plans, "
-        "and both methods share it; closed-loop execution corrects it at every step. At this budget (one GSF round of "
-        "100 plans) SEDC's additions over DecisionDiffuser, DMD and GSF, buy nothing on swing39; which of the two costs"
-        " the energy is not measured here (the ablation runs on burgers, kuramoto and pendulum). DiffPhyCon and "
-        "AdaptDiffuser (joint diffusion) stay at zero control's level (0.166), as on kuramoto. The true-model NMPC is "
-        "left out of this table at preset cpu (`LEFT_OUT`: the longest single method of the report); the oracle, one "
-        "open-loop IPOPT solve per task, stays."
-    )),
-    "main-kuramoto": ("23dd1154e508", (
-        "closed loop, SEDC beats every baseline (4.8e-9, RDM next at 9.9e-9: 2.0×); open loop, the paper's protocol, "
-        "its mean 1.1e-5 is 1.3× the paper's 8.9e-6 and behind DecisionDiffuser's 3.5e-6 and RDM's 9.9e-9. RDM re-plans"
-        " on the measured state, a closed-loop method, so the like-for-like comparison is SEDC closed loop; and the "
-        "open-loop mean is carried by a few tasks (± 7.5e-6; median 2.6e-8 against DecisionDiffuser's 5.9e-7 and RDM's "
-        "6.0e-9). Every method that reaches the target spends the oracle's energy (1.71): on these tasks guidance finds"
-        " the minimum-energy plan, where the paper's SEDC spends half of its baselines'. DiffPhyCon and AdaptDiffuser, "
-        "joint diffusion over states and controls, end beyond zero control's 0.115 (0.14 and 0.17): their generated "
-        "controls are not consistent with their states, the failure DSD removes (the ablation's w/o DSD row). On the "
-        "REDUCED budget of every kuramoto table, SEDC here is the same model as the noise study's σ = 0 row and DMD γ's"
-        " γ = 1 (the same target loss to the last digit)."
-    )),
-    "dmd-gamma": ("23dd1154e508", (
-        "the means are carried by one or two of the 50 tasks per cell (at γ = 4 one task of SEDC's has target loss "
-        "2.0e-2 and makes the whole mean; at γ = 2 one of O1-only's, 2.0e-2), so the mean columns say little about "
-        "which mode is better. The medians do: O1 + O2 is below O1 only at every γ (2.6e-8 against 6.0e-7, 3.8e-8 "
-        "against 5.3e-8, 4.5e-8 against 5.6e-8), the paper's ordering, with the gap shrinking as γ grows, where the "
-        "paper's widens. Both modes reach medians 100-1000× below the paper's means: these tasks and this budget (one "
-        "GSF round) differ from the paper's. The few failed tasks were not looked into one by one."
-    )),
-    "rank-deficient": ("23dd1154e508", (
-        "DSD reaches the target to 8.3e-6 (median 6.0e-6) at the analytic minimum energy (0.193 against 0.194: 0.5 % "
-        "below it, the price of not reaching the target exactly); joint diffusion ends at 1.0e-2, −99.9 % for DSD where"
-        " the paper claims over −70 %. The plant sees only u1 + u2. DSD's controls come from the inverse model plus the"
-        " least-norm step (the null space of ∂y_(t+1)/∂u, found by probing), so they split u1 = u2: their share in B's "
-        "null space is 2.8e-8 (above). Joint diffusion generates the split as well, and 52 % of its control's norm lies"
-        " in the null space: of its energy 0.19, 27 % moves nothing, and the part that acts (0.14, below the minimum "
-        "needed) does not produce the states it generated beside it, whose last one is the target (inpainted)."
-    )),
-    "nonaffine": ("23dd1154e508", (
-        "DSD's lower target loss (0.019 against joint diffusion's 0.28, −93 %; the paper −38 %) does not mean it "
-        "controls the system: its 0.019 is zero control's (above), at energy 0.0013 against the oracle's 0.173. The "
-        "control enters as u1² − u2², so u and −u give the same transition, and for the data's symmetric U(−1, 1) "
-        "controls the inverse model's regression target E[u | transition] is 0: DSD returns controls near zero. Joint "
-        "diffusion, at this budget, generates controls that do not match its states and ends further away than doing "
-        "nothing (energy 1.49). What would work is an inverse that picks one preimage (e.g. the least-norm solution of "
-        "u1² − u2² = s); not built."
-    )),
-    "additions-kuramoto": ("e87c724e7989", (
-        "`sedc-paper` misses the target (mean 0.115, median 1.3e-2) at 13.5× J*; its autoregressive MLP inverse model "
-        "is its weak part (at preset cpu's full training its controls have RMSE 0.22 on true held-out trajectories, "
-        "`python bench/sedc.py kuramoto --method sedc-paper`). The toolkit's inverse model cuts the median target loss"
-        " to 1.9e-7 but spends more (25× J*): the paper's mean-shift guidance hardly moves the plan, so the controls "
-        "follow the random data. Guidance on the clean estimate brings the energy to 3.6× J*, and the final descent "
-        "steps to 1.00× at 2.9e-6. The projection and least-norm leave every control unchanged here (the data show "
-        "full actuation and no control null space). GSF's fine-tuning scheme lowers the target loss (median 4.3e-8 → "
-        "2.8e-8, p = 1e-4) at the same energy; the toolkit's sizes change neither at this budget (p = 0.39 and 0.32; "
-        "the mean 1.4e-5 against 1.8e-6 is carried by a few tasks)."
-    )),
-    "additions-pendulum": ("e87c724e7989", (
-        "`sedc-paper` hardly acts: energy 6.5e-6 (0.003 × J*) and target loss 7.5e-4, where no control at all gives 7.47e-4. Its "
-        "U-Net widths scale with the diffused channels ({2, 4, 8} for the pendulum's two states, 34 k parameters), and"
-        " the state plans it generates are not consistent with θ̇ = ω: the toolkit's inverse model, which recovers "
-        "controls from transitions exactly, turns those inconsistencies into huge controls (target loss 19, energy "
-        "2.2e5 × J*), and guidance on the clean estimate alone does not repair them. The projection onto the transition"
-        " constraints learned from the data makes the plans reach the target (median 6.9e-8) at a high energy (median"
-        " 115); the final descent steps cut the energy 400×; GSF changes neither significantly; the toolkit's sizes "
-        "(U-Net base 16, 702 k parameters against 163 k) cut the median target loss 6× and the energy to 1.9× J*."
-    )),
-    "additions-swing39": ("e87c724e7989", (
-        "`sedc-paper` spends about the optimum's energy (1.04× J*) but misses the target (0.49, median 0.41). The "
-        "toolkit's inverse model alone changes the target loss little and spends 10.8× J*; guidance on the clean "
-        "estimate brings that to 4.8×. What makes the plans reach the target is the projection (median 0.38 → 3.7e-7):"
-        " nine controls drive eighteen states, and the angle rows of the transition (θ_{t+1} ≈ θ_t + Δt ω_t), learned"
-        " from the data, are what a diffused plan violates. The final descent steps bring the energy to 1.44× J*; "
-        "least-norm changes nothing (no control null space); GSF's scheme lowers the target loss (2.5e-7 → 2.1e-7, "
-        "p = 1e-10) at the same energy. The toolkit's sizes are worse here on both counts (median 7.2e-7 at 1.51× J*, "
-        "p < 1e-4), so `sedc` is not the best of these configurations on swing39 (on the pendulum the preset's sizes "
-        "are the largest single gain; on kuramoto they change nothing). The widths are not the cause (the paper's "
-        "base here is D = 18 against the preset's 16): the README's Benchmarks section gives the runs that change "
-        "one of the preset's fields at a time, and the preset's learning rate 2e-3 is what costs the target loss."
-    )),
-    "additions-burgers": ("e87c724e7989", (
-        "on ten tasks only the inverse addition changes a figure significantly: the convolutional inverse model "
-        "raises the energy (median 0.35 → 0.54, p = 0.002; 1.9× → 2.8× J*); its median target loss falls from 1.4e-2"
-        " to 6.5e-4, which over 10 pairs is not significant (p = 0.08). The means are carried by one task that every toolkit row misses "
-        "(target loss 0.12, 0.05 and 0.18 for + inverse, + guidance and `sedc`). The projection, final steps and "
-        "least-norm do not apply on burgers (the data show full actuation and no control null space, and the final "
-        "steps are off where they would find states the inverse model maps to cheap controls the plant does not "
-        "follow): their rows plan the same controls. Guidance on the clean estimate, GSF's scheme and the toolkit's "
-        "sizes (640 k parameters against the paper's 32.2 M) change neither figure significantly at this budget."
-    )),
-    "linear-check": ("e87c724e7989", (
-        "what the model learned comes first: sampled without guidance, SEDC's plans spend 5.95× J* before GSF and "
-        "2.25×, 1.58×, 1.17× after rounds 1 to 3 (−62 %, −30 %, −26 % per round); DMD's linear mode (O1 alone) goes "
-        "6.57× → 2.20× → 1.35× → 1.13×, and its controls' error against the analytic u* 1.71 → 0.85 → 0.50 → 0.31. "
-        "That is the paper's claim (GSF lowers the energy round by round; the paper: −37.7 % and −13.0 % in the first "
-        "round, 4.2 % and 2.0 % later) in the form a linear system allows, and here the third round still gains a "
-        "quarter. The guided figures, labelled as such, are 1.0000 from round 0 for both: guidance with the final "
-        "descent steps on the constraint-projected plan solves the convex minimum-energy problem by optimisation, so "
-        "they say nothing about what GSF taught the model."
-    )),
-    "dmd-order": ("23dd1154e508", (
-        "linear and quadratic work for all three variants (medians 2e-11 and 2e-7). The cubic row fails for all three "
-        "alike, and not only on the few far targets (above: the tasks with |x1(T)| ≤ 1 still have median 7e-3). The "
-        "cause is the inverse model, which the three variants share in kind, not the state plan. Measured outside this "
-        "run by `python bench/inverse_conditioning.py` (the same data, 1000 steps, no GSF; `--system "
-        "oscillator_quadratic` for the contrast): the cubic model's state plans are dynamically consistent "
-        "(least-squares residual per transition 3.0e-9), and their exact controls would reach target loss 8.2e-7 at "
-        "energy 0.222, the oracle's (0.220, `python -m comparisons compare --system oscillator_cubic --methods oracle "
-        "--tasks 50`); but the inverse model errs by RMS 0.116 on the plans' transitions against 0.008 on true ones, "
-        "because it reads the control off x1(t+1), which the control moves by only 0.005 per unit (inverse gain 2.1e3 "
-        "per state unit on x1, where a least-squares inverse has 0.52): an inconsistency of 5e-5 in x1 becomes a "
-        "control error of 0.1. The quadratic model has gain 50 there and plans ten times more consistent (3.0e-10), so "
-        "its errors stay at 1e-3. The energy 0.138, below the oracle's, is that error: the controls are too small, not "
-        "cheaper. Training the inverse model to be insensitive to such off-manifold changes (e.g. noise on y(t+1)) is "
-        "the fix; not built."
-    )),
-}
-
-
-def _reading(unit: str, version: str) -> str:
-    """The unit's `READINGS` entry, headed by the code version it was written for."""
-    written, text = READINGS[unit]
-    stale = "" if written == version else f"; these numbers come from {version}, so it may no longer fit them"
-    return f"**Reading** (written for code version {written}{stale}): {text}\n"
+def _reading(unit: str, record: dict[str, Any], folder: Path) -> str:
+    """The unit's reading (`comparisons.readings`: ``comparisons/readings/<unit>.md``) with its
+    figures filled from ``record``'s data and the saved controls in ``folder``; headed by the
+    code version its words were written for, with a warning where the record is of another.
+    Empty where the unit has no reading."""
+    loaded = readings.load(unit)
+    if loaded is None:
+        return ""
+    written, template = loaded
+    text, _ = readings.fill(template, readings.namespace(record["data"], folder))
+    stale = ("" if written == record["code_version"] else
+             f"; its figures are this run's ({record['code_version']}), its words were written for {written}'s and may no longer fit them")
+    return f"**Reading** (`comparisons/readings/{unit}.md`, written for code version {written}{stale}): {text}\n"
 
 
 def _budget_text(budget: dict[str, Any] | None) -> str:
@@ -1237,7 +1110,8 @@ def write_page(out: Path, units: list[Unit], records: dict[str, dict[str, Any]],
         f"on this machine in all ({', '.join(f'{k} {v / 60:.1f} min' for k, v in by_section.items())}), during "
         f"{wall / 60:.1f} min of wall clock (the union of their run intervals; at most {most} at once: "
         "`--units-at-once N` runs N side by side).",
-        "Every number below comes from those runs; the paper's numbers are quoted beside ours. The systems follow this "
+        "Every number below comes from those runs; the paper's numbers are quoted beside ours. Each unit's reading "
+        "(`comparisons/readings/<unit>.md`) has every figure filled from that unit's results. The systems follow this "
         "toolkit's cards, which fix details the paper leaves open, so absolute numbers need not match.", "",
         *([f"This page holds {len(units)} of the report's {len(UNITS)} units; not on it yet: "
            f"{', '.join(u.name for u in UNITS if u not in units)}.", ""] if len(units) < len(UNITS) else []),
@@ -1265,8 +1139,9 @@ def write_page(out: Path, units: list[Unit], records: dict[str, dict[str, Any]],
         body.append(u.render(records[u.name]["data"]))
         if u.findings is not None:
             body.append(u.findings(records[u.name]["data"], out / u.name))
-        if u.name in READINGS:
-            body.append(_reading(u.name, records[u.name]["code_version"]))
+        reading = _reading(u.name, records[u.name], out / u.name)
+        if reading:
+            body.append(reading)
     if summaries:
         body.append(_mpc_table(summaries))
     page = out / "README.md"

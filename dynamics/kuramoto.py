@@ -18,6 +18,11 @@ class Kuramoto(ControlSystem):
     State: the n phases in rad (all angle-valued); control: n torques in rad/s.
     Defaults n = 8, γ = 1, ω = 0, T = 15 intervals of dt = 0.1 s, RK4 with 10 substeps.
     Data: ``θ0 ~ N(0, I)``, ``u ~ N(0, 2 I)`` per interval (standard deviation √2).
+
+    This follows the toolkit's system card (DESIGN), not the seed paper's public code, which
+    advances each interval by one explicit Euler step of h = 0.01, draws ``θ0 ~ 0.1·N(0, 1)``
+    and ``u ~ 0.1·N(0, 1)`` and stores the controls time-reversed. The vector field is the
+    same, so the two differ in the interval and the data's scales, not in the dynamics.
     """
 
     name = "kuramoto"

@@ -266,10 +266,6 @@ def test_report_findings_helpers(tmp_path, monkeypatch) -> None:
     assert rep._wall_clock(recs) == (pytest.approx(960.0), 2)
     with pytest.raises(ValueError, match="units_at_once must be a positive int"):
         rep.report(tmp_path / "r", preset="smoke", sections=("rank-deficient",), units_at_once=0)
-    # a reading written for another code version says so
-    monkeypatch.setitem(rep.READINGS, "sweep", ("aaaaaaaaaaaa", "text"))
-    assert "may no longer fit" in rep._reading("sweep", "bbbbbbbbbbbb")
-    assert "may no longer fit" not in rep._reading("sweep", "aaaaaaaaaaaa")
 
 
 def test_report_verdicts_pair_like_with_like_and_test_each_beat(tmp_path) -> None:
