@@ -157,7 +157,8 @@ def namespace(data: dict[str, Any], folder: Path) -> dict[str, Any]:
         seeds = base.get("seeds") or data.get("seeds")
         seed = base.get("seed", seeds[0] if seeds else 0)
         return report._zero_control({"system": base["system"], "params": base.get("params", {}),
-                                     "n_tasks": base.get("n_tasks", data.get("n_tasks")), "seed": seed})
+                                     "n_tasks": base.get("n_tasks", data.get("n_tasks")), "seed": seed},
+                                    folder / row if row is not None else folder)
 
     def wilcoxon(a: str, b: str, row: str | None = None, key: str = "target_loss") -> float:
         import scipy.stats

@@ -340,17 +340,36 @@ def _null_share(folder: Path, methods: list[str], B: np.ndarray) -> str:
             "minimum-norm split): " + ", ".join(parts) + ".\n\n") if parts else ""
 
 
-def _zero_line(summary: dict[str, Any]) -> str:
+def _zero_line(summary: dict[str, Any], folder: Path | None = None) -> str:
     """The page's line quoting `_zero_control` for a comparison's tasks."""
-    return f"Reference: zero control (u = 0) on the same tasks has target loss {_zero_control(summary):.3g}.\n\n"
+    return f"Reference: zero control (u = 0) on the same tasks has target loss {_zero_control(summary, folder):.3g}.\n\n"
 
 
-def _zero_control(summary: dict[str, Any]) -> float:
+def _zero_control(summary: dict[str, Any], folder: Path | None = None) -> float:
     """Mean target loss of u = 0 on the summary's tasks (`ControlSystem.tasks` of its seed)."""
     system = dynamics.make(summary["system"], **summary.get("params", {}))
     y0, yf = system.tasks(summary["n_tasks"], seed=summary["seed"])
+    return float(zero_control(system, y0, yf, folder).mean())
+
+
+def zero_control(system: dynamics.ControlSystem, y0: np.ndarray, yf: np.ndarray, folder: Path | None = None) -> np.ndarray:
+    """Per-task target loss (B,) of u = 0 from starts ``y0`` (B, N) to targets ``yf`` (B, N or
+    the observation's size), re-simulated in ``system``. With ``folder``, kept in
+    ``folder/zero_control.json`` under a hash of the system, its parameters and the tasks, so a
+    page rewritten from the same runs does not simulate them again (the jellyfish's take
+    minutes)."""
+    key = hashlib.sha256(json.dumps([system.name, system.params], sort_keys=True, default=str).encode()
+                         + np.ascontiguousarray(y0, dtype=np.float64).tobytes()
+                         + np.ascontiguousarray(yf, dtype=np.float64).tobytes()).hexdigest()[:16]
+    path = folder / "zero_control.json" if folder is not None else None
+    kept = json.loads(path.read_text()) if path is not None and path.exists() else {}
+    if key in kept:
+        return np.asarray(kept[key], dtype=np.float64)
     u = np.zeros((len(y0), system.horizon, system.control_dim))
-    return float(evaluate(system, y0, yf, u)["target_loss"].mean())
+    zero = np.asarray(evaluate(system, y0, yf, u)["target_loss"], dtype=np.float64)
+    if path is not None and path.parent.exists():
+        write_json(path, {**kept, key: zero.tolist()})
+    return zero
 
 
 # ------------------------------------------------------------------------------- units
@@ -389,7 +408,7 @@ def _main_unit(name: str) -> Unit:
 
     def findings(data: dict[str, Any], folder: Path) -> str:
         ms = data["summary"]["methods"]
-        text = _zero_line(data["summary"]) + _medians(folder, list(ms)) + _energy_scale(name, data["summary"])
+        text = _zero_line(data["summary"], folder) + _medians(folder, list(ms)) + _energy_scale(name, data["summary"])
         dd = ms.get("decision-diffuser")
         for key, label in (("sedc-paper", "SEDC as published"), ("sedc", "The toolkit's SEDC")):
             sedc = ms.get(key)
@@ -561,7 +580,7 @@ def _dsd_unit(section: str, name: str) -> Unit:
         ms = data["summary"]["methods"]
         system = dynamics.make(data["summary"]["system"], **data["summary"].get("params", {}))
         null = _null_share(folder, list(ms), np.asarray(system.B)) if isinstance(system, dynamics.LinearSystem) else ""
-        return _zero_line(data["summary"]) + null + _medians(folder, list(ms))
+        return _zero_line(data["summary"], folder) + null + _medians(folder, list(ms))
 
     return Unit(section, section, run, render, findings)
 
@@ -653,7 +672,7 @@ def _jellyfish_findings(table: dict[str, Any], folder: Path) -> str:
         any_method = next(iter(first.values()))
         system = dynamics.make("jellyfish", **next(iter(rows.values())).get("params", {}))
         y0, yf = any_method["y0"], any_method["yf"]
-        zero = evaluate(system, y0, yf, np.zeros((len(y0), system.horizon, system.control_dim)))["target_loss"]
+        zero = zero_control(system, y0, yf, folder)
         text += f"Reference: zero control (u = 0) on the same tasks has target loss {zero.mean():.3g} (median {np.median(zero):.3g}).\n\n"
     lines = ["SEDC in each execution against every other method of the same execution on the same tasks (the summary's "
              "paired test, `paired_verdict`: d = SEDC's target loss − the other's per task; beats / loses to beyond two "

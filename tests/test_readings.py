@@ -137,3 +137,16 @@ def test_code_version_reads_code_not_docstrings_or_comments() -> None:
     assert rep.code_text(base) == rep.code_text(same) == 'def f(a: int = 1) -> int:\n    return a + 1\nX = "text"\n'
     for changed in (base.replace("a + 1", "a + 2"), base.replace('"text"', '"other"'), base.replace("= 1)", "= 2)")):
         assert rep.code_text(changed) != rep.code_text(base)
+
+
+def test_zero_control_is_kept_beside_the_unit(tmp_path, monkeypatch) -> None:
+    system = dynamics.make("oscillator")
+    y0, yf = system.tasks(3, seed=2)
+    first = rep.zero_control(system, y0, yf, tmp_path)
+    expected = evaluate(system, y0, yf, np.zeros((3, system.horizon, 1)))["target_loss"]
+    np.testing.assert_allclose(first, expected, rtol=1e-12)
+    assert (tmp_path / "zero_control.json").exists()
+    monkeypatch.setattr(rep, "evaluate", lambda *a, **k: pytest.fail("simulated again"))
+    np.testing.assert_array_equal(rep.zero_control(system, y0, yf, tmp_path), first)
+    with pytest.raises(BaseException):  # other tasks are not in the file: simulated, so here refused
+        rep.zero_control(system, y0, yf + 1.0, tmp_path)

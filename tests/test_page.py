@@ -1,0 +1,104 @@
+"""The reproduction page's figures equal a re-simulation of its saved controls.
+
+Every comparison folder under ``docs/results`` (a ``results.json`` naming its system, beside
+``controls/<method>.npz``) is checked: the first tasks' saved controls are re-simulated in the
+true system (`dynamics.evaluate`), and must give the saved per-task target loss and energy;
+the table's mean must be the mean of the saved per-task scores. The jellyfish's folders (an
+observed flow, seconds per task) are checked by the slow test."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import dynamics
+from comparisons.harness import load_controls
+from dynamics.metrics import evaluate
+
+PAGE = Path(__file__).resolve().parents[1] / "docs" / "results"
+
+
+def _tables() -> list[tuple[Path, str, str, float]]:
+    """(folder, system, controls file stem, the table's mean target loss) per saved method."""
+    out = []
+    for res in sorted(PAGE.rglob("results.json")):
+        folder = res.parent
+        data = json.loads(res.read_text())
+        if not (folder / "controls").is_dir() or "system" not in data:
+            continue
+        if isinstance(data.get("methods"), dict):  # a comparison: one row per method
+            rows = [(m, s.get("target_loss")) for m, s in data["methods"].items()]
+        elif isinstance(data.get("rows"), dict) and all("method" in r for r in data["rows"].values()):  # the additions
+            rows = [(r["method"], r.get("target_loss")) for r in data["rows"].values()]
+        else:
+            continue
+        out += [(folder, data["system"], m, tl) for m, tl in rows if tl is not None and (folder / "controls" / f"{m}.npz").exists()]
+    return out
+
+
+TABLES = _tables()
+
+
+def _check(folder: Path, system_name: str, method: str, table_mean: float, tasks: int) -> None:
+    params = json.loads((folder / "results.json").read_text()).get("params", {})
+    system = dynamics.make(system_name, **params)
+    z = load_controls(folder / "controls" / f"{method}.npz")
+    assert np.mean(z["target_loss"]) == pytest.approx(table_mean, rel=1e-9, abs=1e-300)
+    k = slice(0, tasks)
+    again = evaluate(system, z["y0"][k], z["yf"][k], z["u"][k])
+    np.testing.assert_allclose(again["target_loss"], z["target_loss"][k], rtol=1e-6, atol=1e-14)
+    np.testing.assert_allclose(again["energy"], z["energy"][k], rtol=1e-6, atol=1e-14)
+
+
+@pytest.mark.parametrize("folder,system,method,mean", [t for t in TABLES if t[1] != "jellyfish"],
+                         ids=lambda v: v.relative_to(PAGE).as_posix() if isinstance(v, Path) else str(v))
+def test_page_figures_resimulate(folder: Path, system: str, method: str, mean: float) -> None:
+    _check(folder, system, method, mean, tasks=2)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("folder,system,method,mean", [t for t in TABLES if t[1] == "jellyfish"],
+                         ids=lambda v: v.relative_to(PAGE).as_posix() if isinstance(v, Path) else str(v))
+def test_jellyfish_page_figures_resimulate(folder: Path, system: str, method: str, mean: float) -> None:
+    _check(folder, system, method, mean, tasks=1)
+
+
+def test_the_page_has_tables_to_check() -> None:
+    assert len(TABLES) > 100 and {t[1] for t in TABLES} >= {"kuramoto", "pendulum", "burgers", "swing39", "jellyfish"}
+
+
+def test_every_beats_in_the_pages_summary_passes_its_paired_test() -> None:
+    """The summary as the page writes it from its own records: each "beats" re-tested on the
+    saved per-task scores, and each execution of SEDC set only against methods of its own."""
+    import re
+
+    from comparisons import report as rep
+
+    summaries, folders = {}, {}
+    for path in sorted((PAGE / "units").glob("main-*.json")):
+        data = json.loads(path.read_text())["data"]
+        summaries[data["system"]], folders[data["system"]] = data["summary"], PAGE / path.stem
+    assert summaries
+    text = rep.verdicts(summaries, folders)
+    checked = 0
+    for name, summary in summaries.items():
+        line = next(x for x in text.splitlines() if x.startswith(f"- **{name}**"))
+        body = line.split(" The true-model")[0]
+        for part in re.split(r"(?:^|; )SEDC (?=as published|open loop|closed loop)", body.split("**: ", 1)[1]):
+            if not part:
+                continue
+            ours = {"as published, open loop": "sedc-paper", "as published, closed loop": "sedc-paper-cl",
+                    "open loop": "sedc", "closed loop": "sedc-cl"}[next(k for k in ("as published, open loop",
+                                                                                    "as published, closed loop", "open loop",
+                                                                                    "closed loop") if part.startswith(k))]
+            for beaten in re.findall(r"beats ([^;]+)", part):
+                for rival in re.findall(r"([a-z][a-z0-9-]+) \(", beaten):
+                    assert rep.execution_of(rival) == rep.execution_of(ours), (name, ours, rival)
+                    a = load_controls(folders[name] / "controls" / f"{ours}.npz")["target_loss"]
+                    b = load_controls(folders[name] / "controls" / f"{rival}.npz")["target_loss"]
+                    assert rep.paired_verdict(a, b)[0] == "beats", (name, ours, rival)
+                    checked += 1
+    assert checked > 0
