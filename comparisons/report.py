@@ -32,10 +32,9 @@ table as published, their closed-loop executions, then the toolkit's planner (`s
 ablation and the additions. `TASKS` may give a unit fewer tasks than the preset's (the
 burgers oracle takes minutes per task), and `BUDGETS` shortens its diffusion methods' training
 (`REDUCED`, `LEAN`, `LINEAR`); the page names each unit's tasks and budget, and its command
-reproduces them (``--budget FIELD=VALUE``). At preset cpu these are sized so that the report
-without its robustness units takes under three hours on a two-core laptop CPU with
-``--units-at-once 2``; the robustness units (full preset cpu, no reduced budget) add about
-77 core-minutes.
+reproduces them (``--budget FIELD=VALUE``). The page's per-unit table gives what each unit
+took where it last ran; the README says what the whole page took when it was last timed from
+an empty folder, and at which code version.
 """
 
 from __future__ import annotations
