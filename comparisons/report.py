@@ -758,7 +758,7 @@ EXECUTIONS = {"sedc-paper": "as published, open loop", "sedc-paper-cl": "as publ
 
 #: Methods that act on the measured state at every step (closed loop), besides every ``-cl``
 #: form; every other method applies controls planned once from the start (open loop).
-CLOSED_LOOP = ("pid", "bppo", "bc", "rdm", "nmpc", "learned-mpc", "linear-mpc", "sedc-mpc", "sedc-mpc-full", "sedc-mpc-learned")
+CLOSED_LOOP = ("pid", "bppo", "bc", "rdm", "rdm-toolkit", "nmpc", "learned-mpc", "linear-mpc", "sedc-mpc", "sedc-mpc-full", "sedc-mpc-learned")
 
 
 def execution_of(method: str) -> str:

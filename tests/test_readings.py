@@ -101,6 +101,9 @@ def test_main_table_lists_published_forms_first_and_the_papers_figures_beside_li
     assert rep.paper_main("kuramoto", "sedc-paper") == rep.paper_main("kuramoto", "sedc") == paper.MAIN["kuramoto"]["sedc"]
     assert rep.paper_main("kuramoto", "decision-diffuser-toolkit") == paper.MAIN["kuramoto"]["decision-diffuser"]
     assert rep.paper_main("kuramoto", "decision-diffuser-cl") is None and rep.paper_main("swing39", "sedc") is None
+    # RDM re-plans on the measured state in both forms: closed loop, beside the paper's RDM
+    assert rep.execution_of("rdm-toolkit") == rep.execution_of("rdm") == "closed loop"
+    assert rep.paper_main("kuramoto", "rdm-toolkit") == paper.MAIN["kuramoto"]["rdm"]
     unit = rep.select_units(("main-kuramoto",))[0]
     row = {"target_loss": 1e-5, "target_loss_se": 1e-6, "energy": 1.7, "energy_se": 0.1, "train_seconds": 1.0,
            "plan_seconds": 1.0, "status": "ok"}
