@@ -82,9 +82,6 @@ class Facts:
     def __len__(self) -> int:
         return len(self._v)
 
-    def keys(self) -> list[Any]:
-        return list(self._v) if isinstance(self._v, dict) else list(range(len(self._v)))
-
 
 def load(unit: str, folder: Path = FOLDER) -> tuple[str, str] | None:
     """``(version, template)`` of ``unit``'s reading, or None where it has none. Raises
@@ -110,7 +107,7 @@ def number(x: Any, spec: str | None = None) -> str:
     as it is, anything else by `str`. Exponents lose their ``+`` and leading zeros."""
     if spec:
         return _exponent(format(x, spec))
-    if isinstance(x, (bool, np.bool_)) or isinstance(x, (int, np.integer)) or not isinstance(x, (float, np.floating)):
+    if not isinstance(x, (float, np.floating)):
         return str(x)
     if not np.isfinite(x) or x == 0:
         return str(x)
@@ -126,17 +123,16 @@ def _exponent(text: str) -> str:
 def namespace(data: dict[str, Any], folder: Path) -> dict[str, Any]:
     """The names a template field may use, for a unit whose record data is ``data`` and whose
     run left its files in ``folder`` (see the module docstring)."""
-    from . import report
-    from .harness import load_controls
+    from . import paper, report
 
     d = Facts(data)
     methods = (data.get("summary") or {}).get("methods") or (data.get("methods") if isinstance(data.get("methods"), dict) else {})
 
     def scores(name: str, row: str | None = None, key: str = "target_loss") -> np.ndarray:
-        path = (folder / row if row is not None else folder) / "controls" / f"{name}.npz"
-        if not path.exists():
-            raise KeyError(f"no saved controls {path.relative_to(folder.parent)}")
-        return np.asarray(load_controls(path)[key], dtype=np.float64)
+        saved = report._scores(folder / row if row is not None else folder, [name], (key,))
+        if name not in saved:
+            raise KeyError(f"no saved controls of {name}" + (f" in row {row}" if row is not None else ""))
+        return np.asarray(saved[name][key], dtype=np.float64)
 
     def mean(name: str, row: str | None = None, key: str = "target_loss") -> float:
         return float(scores(name, row, key).mean())
@@ -164,8 +160,6 @@ def namespace(data: dict[str, Any], folder: Path) -> dict[str, Any]:
         import scipy.stats
 
         return float(scipy.stats.wilcoxon(scores(a, row, key), scores(b, row, key)).pvalue)
-
-    from . import paper
 
     return {"d": d, "m": Facts(methods), "r": Facts(data.get("rows") or {}), "scores": scores, "mean": mean, "med": med,
             "verdict": verdict, "below": below, "wilcoxon": wilcoxon, "zero": zero, "paper": paper,

@@ -182,6 +182,7 @@ def code_text(source: str) -> str:
     offsets = [0]
     for line in lines:
         offsets.append(offsets[-1] + len(line))
+
     def at(lineno: int, utf8_col: int) -> int:  # ast counts columns in UTF-8 bytes, tokenize in characters
         return offsets[lineno - 1] + len(lines[lineno - 1].encode()[:utf8_col].decode())
 

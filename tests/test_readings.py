@@ -46,7 +46,7 @@ def test_fields_fill_from_records_and_scores(tmp_path) -> None:
                                   "{{ m.nobody.energy }}.", names)
     zero = evaluate(system, y0, yf, np.zeros((4, system.horizon, 1)))["target_loss"].mean()
     assert text.startswith("SEDC 1.2e-5 (median 2.5e-6) beats PID, below it; 0.0; zero ")
-    assert f"zero {zero:.4g}" in text.replace("e-0", "e-") or f"zero {readings.number(zero, '.4g')}" in text
+    assert f"zero {readings.number(zero, '.4g')};" in text
     assert "[not in this run: m.nobody.energy]" in text and len(missing) == 1 and "nobody" in missing[0]
     assert [readings.number(x) for x in (115.3, 2.2e5, 1.2e-5, 0.34, 3)] == ["115", "2.2e5", "1.2e-5", "0.34", "3"]
 
