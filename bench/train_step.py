@@ -7,7 +7,12 @@ torch thread unless ``--threads``:
   ``step()`` on fixed gradients, and the largest weight difference from the loop after the
   same steps;
 * the gradient-norm clip, per-tensor against ``foreach``: ms per call;
-* the denoiser's forward and backward pass with mkldnn convolutions on and off: ms;
+* the denoiser's forward and backward pass with mkldnn convolutions on and off: ms, its
+  floating-point operations (counted by `torch.utils.flop_counter.FlopCounterMode`) and the
+  rate they run at, beside a 1024 × 1024 matrix product's rate in the same run (how close the
+  pass is to what the core does at best);
+* the same pass with the denoiser's weights and inputs in bfloat16 (fast on a CPU with AMX or
+  AVX512-BF16 matrix units): ms and the output's relative difference from float32;
 * a whole training step (`sedc.training.optimise`) per batch size: ms per step and per
   trajectory;
 * with ``--compile``: the denoiser under ``torch.compile`` (compile seconds, then ms per
@@ -20,6 +25,7 @@ torch thread unless ``--threads``:
 from __future__ import annotations
 
 import argparse
+import copy
 import os
 import sys
 import time
@@ -89,11 +95,26 @@ def main(argv: list[str] | None = None) -> None:
     def pass_of(net: Callable[..., torch.Tensor]) -> Callable[[], None]:
         return lambda: net(x, k, cond).square().mean().backward()
 
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        pass_of(model.denoiser)()
+    flops = counter.get_total_flops()
+    a = torch.randn(1024, 1024)
+    peak = 2 * 1024 ** 3 / _ms(lambda: a @ a, args.repeat) * 1e-6
     for flag in (True, False):
         torch.backends.mkldnn.enabled = flag
-        print(f"  denoiser forward + backward, batch {B}, mkldnn {'on ' if flag else 'off'}: "
-              f"{_ms(pass_of(model.denoiser), args.repeat):7.1f} ms")
+        ms = _ms(pass_of(model.denoiser), args.repeat)
+        print(f"  denoiser forward + backward, batch {B}, mkldnn {'on ' if flag else 'off'}: {ms:7.1f} ms, "
+              f"{flops / 1e9:.2f} GFLOP at {flops / ms * 1e-6:.0f} GFLOP/s (a 1024² matrix product: {peak:.0f} GFLOP/s)")
     torch.backends.mkldnn.enabled = True
+    half = copy.deepcopy(model.denoiser).to(torch.bfloat16)
+    xh, ch = x.to(torch.bfloat16), cond.to(torch.bfloat16)
+    ms = _ms(lambda: half(xh, k, ch).float().square().mean().backward(), args.repeat)
+    with torch.no_grad():
+        full = model.denoiser(x, k, cond)
+        rel = float((half(xh, k, ch).float() - full).norm() / full.norm())
+    print(f"  denoiser forward + backward in bfloat16: {ms:7.1f} ms; output's relative difference from float32 {rel:.1e}")
 
     gen = torch.Generator().manual_seed(0)
     for b in (int(v) for v in args.batches.split(",") if v):

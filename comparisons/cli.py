@@ -308,7 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="keep the units already in --out that ran with the same settings and code version; run the rest")
     p.add_argument("--units-at-once", type=_positive_int, default=1,
                    help="units run side by side, each in a process of its own, longest first (default 1; on two cores "
-                        "use 2, with one torch thread each: the 15 units take 6.2 core-hours, about 3.1 h two at a time; "
+                        "use 2, with one torch thread each; the README quotes how long the page took; "
                         "with --executor ray every unit is a task and the cluster decides)")
     _common(p, "docs/results")
     _device_arg(p)
