@@ -64,6 +64,10 @@ class Task:
     fn: Callable[..., Any]
     args: tuple[Any, ...]
     label: str
+    group: str | None = None
+    """Tasks of one group never run at the same time in a `LocalExecutor` (two that each need
+    most of the machine's memory); None: no constraint. Ray places tasks by their resources
+    and ignores it."""
 
 
 @dataclass(frozen=True)
@@ -234,7 +238,8 @@ class Executor(ABC):
 class LocalExecutor(Executor):
     """This machine: ``jobs == 1`` in the calling process (inline, in the tasks' order; torch's
     thread count is left as it is), ``jobs > 1`` in that many spawned worker processes of
-    ``threads`` torch threads each (at most one per task)."""
+    ``threads`` torch threads each (at most one per task). A free worker takes the first
+    pending task whose `Task.group` has no task running."""
 
     name = "local"
 
@@ -255,24 +260,45 @@ class LocalExecutor(Executor):
             return
         workers = min(self.jobs, len(tasks))
         pool = worker_pool(workers, self.threads)
-        futures = {pool.submit(_timed_call, t.fn, t.args, None): t for t in tasks}
-        left, done = set(futures), 0
+        pending, running, done, broken = list(tasks), {}, 0, None
+
+        def launch() -> None:  # fill free workers, in the tasks' order, skipping a busy group
+            nonlocal broken
+            while pending and len(running) < workers and broken is None:
+                busy = {t.group for t in running.values() if t.group is not None}
+                i = next((i for i, t in enumerate(pending) if t.group is None or t.group not in busy), None)
+                if i is None:
+                    return
+                try:
+                    running[pool.submit(_timed_call, pending[i].fn, pending[i].args, None)] = pending[i]
+                except BrokenProcessPool as exc:
+                    broken = f"worker process died: {type(exc).__name__}: {exc}"
+                    return
+                pending.pop(i)
+
         try:
-            while left:
-                finished, left = wait(left, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    t = futures[fut]
+            launch()
+            while running or pending:
+                if not running:  # the pool broke: what is left cannot start
+                    t = pending.pop(0)
+                    o = Outcome(t.key, t.label, None, broken, node_name(), 0.0)
+                else:
+                    finished, _ = wait(set(running), return_when=FIRST_COMPLETED)
+                    fut = next(iter(finished))
+                    t = running.pop(fut)
                     try:
                         o = Outcome(t.key, t.label, *fut.result())
                     except BrokenProcessPool as exc:  # a worker died (memory, signal): its pool is gone
-                        o = Outcome(t.key, t.label, None, f"worker process died: {type(exc).__name__}: {exc}", node_name(), 0.0)
+                        broken = f"worker process died: {type(exc).__name__}: {exc}"
+                        o = Outcome(t.key, t.label, None, broken, node_name(), 0.0)
                     except Exception as exc:  # noqa: BLE001 - e.g. arguments that do not pickle
                         o = Outcome(t.key, t.label, None, f"{type(exc).__name__}: {exc}", node_name(), 0.0)
-                    done += 1
-                    self._report(progress, o, done, len(tasks), min(len(left), workers))
-                    yield o
+                done += 1
+                launch()
+                self._report(progress, o, done, len(tasks), len(running))
+                yield o
         finally:
-            if left:  # stopped early: drop the queue and stop the workers at once
+            if running or pending:  # stopped early: drop the queue and stop the workers at once
                 procs = list(getattr(pool, "_processes", {}).values())
                 pool.shutdown(wait=False, cancel_futures=True)
                 for proc in procs:

@@ -949,6 +949,13 @@ EXPECTED_MINUTES: dict[str, float] = {
 }
 
 
+#: Units that each need about half of a 24 GiB machine's memory (the jellyfish's training:
+#: one of them was killed for memory at 12 GB resident beside the other). With
+#: ``units_at_once > 1`` on this machine's executor they never run beside each other
+#: (`Task.group`); each still runs beside any other unit.
+MEMORY_HEAVY: frozenset[str] = frozenset({"jellyfish", "jellyfish-published"})
+
+
 def stderr_progress(msg: str) -> None:
     """A progress sink that prints ``msg`` to stderr (the command line's, and a unit worker's)."""
     print(msg, file=sys.stderr, flush=True)
@@ -1075,7 +1082,8 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
                                                       progress is not None, device), f"report {u.name}") for u, st in pending]
         else:
             tasks = [Task(u.name, _run_unit_worker, (u.name, str(out), preset, list(seeds), n_tasks, jobs, threads, st, version,
-                                                     progress is not None, device), f"report {u.name}") for u, st in pending]
+                                                     progress is not None, device), f"report {u.name}",
+                          "memory" if u.name in MEMORY_HEAVY else None) for u, st in pending]
         with contextlib.closing(ex.run(tasks, progress)) as outcomes:
             for o in outcomes:
                 if not o.ok:

@@ -429,3 +429,20 @@ def test_command_line_threads_default_to_the_load_aware_count(monkeypatch) -> No
             assert cli.set_threads(args) == want and args.threads == want and torch.get_num_threads() == want
     finally:
         torch.set_num_threads(before)
+
+
+def test_local_tasks_of_one_group_never_run_at_once(plugin, tmp_path) -> None:
+    """Two tasks of one group run one after the other while a task outside it runs beside
+    them: with two workers, the second grouped task starts only after the first has ended."""
+    marks = {k: tmp_path / k for k in ("a", "b", "free")}
+    tasks = [Task("a", plugin.touch_later, (str(marks["a"]), 1.0), "a", "memory"),
+             Task("b", plugin.touch_later, (str(marks["b"]), 1.0), "b", "memory"),
+             Task("free", plugin.touch_later, (str(marks["free"]), 0.2), "free")]
+    lines: list[str] = []
+    outcomes = {o.key: o for o in LocalExecutor(2).run(tasks, lines.append)}
+    assert all(o.ok for o in outcomes.values())
+    started = {k: Path(f"{m}.started").stat().st_mtime for k, m in marks.items()}
+    ended = {k: m.stat().st_mtime for k, m in marks.items()}
+    assert started["b"] >= ended["a"]
+    assert started["free"] < ended["a"]
+    assert lines[-1].endswith("0 running, 0 pending")
