@@ -272,7 +272,7 @@ class LocalExecutor(Executor):
                 try:
                     running[pool.submit(_timed_call, pending[i].fn, pending[i].args, None)] = pending[i]
                 except BrokenProcessPool as exc:
-                    broken = f"worker process died: {type(exc).__name__}: {exc}"
+                    broken = _died(exc)
                     return
                 pending.pop(i)
 
@@ -289,7 +289,7 @@ class LocalExecutor(Executor):
                     try:
                         o = Outcome(t.key, t.label, *fut.result())
                     except BrokenProcessPool as exc:  # a worker died (memory, signal): its pool is gone
-                        broken = f"worker process died: {type(exc).__name__}: {exc}"
+                        broken = _died(exc)
                         o = Outcome(t.key, t.label, None, broken, node_name(), 0.0)
                     except Exception as exc:  # noqa: BLE001 - e.g. arguments that do not pickle
                         o = Outcome(t.key, t.label, None, f"{type(exc).__name__}: {exc}", node_name(), 0.0)
@@ -305,6 +305,11 @@ class LocalExecutor(Executor):
                     proc.terminate()
             else:
                 pool.shutdown()
+
+
+def _died(exc: BaseException) -> str:
+    """The error of a task whose local worker process died (or whose pool a dead worker broke)."""
+    return f"worker process died: {type(exc).__name__}: {exc}"
 
 
 def _ray_task(threads: int, fn_blob: bytes, *arg_blobs: bytes) -> tuple[Any, str | None, str, float]:

@@ -950,7 +950,7 @@ EXPECTED_MINUTES: dict[str, float] = {
 
 
 #: Units that each need about half of a 24 GiB machine's memory (the jellyfish's training:
-#: one of them was killed for memory at 12 GB resident beside the other). With
+#: side by side, the kernel killed one of them for memory). With
 #: ``units_at_once > 1`` on this machine's executor they never run beside each other
 #: (`Task.group`); each still runs beside any other unit.
 MEMORY_HEAVY: frozenset[str] = frozenset({"jellyfish", "jellyfish-published"})
