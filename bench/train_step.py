@@ -15,6 +15,8 @@ torch thread unless ``--threads``:
   AVX512-BF16 matrix units): ms and the output's relative difference from float32;
 * a whole training step (`sedc.training.optimise`) per batch size: ms per step and per
   trajectory;
+* with ``--ops``: the pass's self time per operator family (convolutions, Mish, GroupNorm, copies,
+  the rest), from `torch.profiler`, as shares of the pass;
 * with ``--compile``: the denoiser under ``torch.compile`` (compile seconds, then ms per
   forward and backward pass against eager).
 
@@ -52,6 +54,29 @@ def _ms(fn: Callable[[], object], repeat: int, warm: int = 3) -> float:
     return (time.perf_counter() - t0) / repeat * 1e3
 
 
+#: Operator families of `op_shares`: a family takes every profiled aten operator whose name
+#: holds one of its words (forward and backward alike).
+FAMILIES = {"convolution": ("convolution",), "Mish": ("mish",), "GroupNorm": ("group_norm",), "copies": ("copy_",)}
+
+
+def op_shares(fn: Callable[[], object], repeat: int) -> dict[str, float]:
+    """Self CPU time of ``fn`` per operator family (`FAMILIES`, then "the rest") over
+    ``repeat`` calls, as fractions of the total, from `torch.profiler`."""
+    from torch.profiler import profile
+
+    for _ in range(3):
+        fn()
+    with profile() as prof:
+        for _ in range(repeat):
+            fn()
+    times = {name: 0.0 for name in (*FAMILIES, "the rest")}
+    for ev in prof.key_averages():
+        family = next((f for f, words in FAMILIES.items() if any(w in ev.key for w in words)), "the rest")
+        times[family] += ev.self_cpu_time_total
+    total = sum(times.values())
+    return {name: t / total for name, t in times.items()}
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("system", nargs="?", default="kuramoto")
@@ -59,6 +84,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--repeat", type=int, default=20, help="timed repetitions of each measurement (default 20)")
     p.add_argument("--batches", default="32,64,128,256,512", help="batch sizes of the whole-step timing")
     p.add_argument("--compile", action="store_true", help="also time torch.compile (minutes of compilation)")
+    p.add_argument("--ops", action="store_true", help="also profile the pass by operator family")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     system = dynamics.make(args.system)
@@ -115,6 +141,11 @@ def main(argv: list[str] | None = None) -> None:
         full = model.denoiser(x, k, cond)
         rel = float((half(xh, k, ch).float() - full).norm() / full.norm())
     print(f"  denoiser forward + backward in bfloat16: {ms:7.1f} ms; output's relative difference from float32 {rel:.1e}")
+
+    if args.ops:
+        shares = op_shares(pass_of(model.denoiser), args.repeat)
+        print("  the pass's self time by operator (torch.profiler): "
+              + ", ".join(f"{name} {share:.0%}" for name, share in shares.items()))
 
     gen = torch.Generator().manual_seed(0)
     for b in (int(v) for v in args.batches.split(",") if v):

@@ -962,9 +962,13 @@ def stderr_progress(msg: str) -> None:
 
 
 def _run_unit(unit: Unit, ctx: Context, settings: dict[str, Any], version: str) -> dict[str, Any]:
-    """Run ``unit``, store its record in ``ctx.out/units/`` and return it as stored."""
+    """Run ``unit`` from an empty folder ``ctx.out/<unit>`` (what an earlier run of it left
+    there, at other settings or code, is removed first), store its record in
+    ``ctx.out/units/`` and return it as stored."""
     if ctx.progress:
         ctx.progress(f"[report] {unit.name}")
+    if (ctx.out / unit.name).is_dir():
+        shutil.rmtree(ctx.out / unit.name)
     start = time.perf_counter()
     data = unit.run(ctx)
     rec = {"unit": unit.name, "settings": settings, "code_version": version, "seconds": time.perf_counter() - start,

@@ -163,7 +163,12 @@ def test_report_sections_on_smoke(tmp_path) -> None:
     _run(["report", "--preset", "smoke", "--tasks", "2", "--sections", "rank-deficient,linear-check", "--out", str(out), "--resume"])
     assert json.loads((out / "units" / "rank-deficient.json").read_text()) == record
     assert (out / "README.md").read_text() == page
+    # a unit that reruns starts from an empty folder: an older run's files (here an experiment
+    # grid's results.json, which the comparison harness refuses to overwrite) do not stop it
+    (out / "rank-deficient" / "results.json").write_text(json.dumps({"experiment": "additions", "rows": []}))
+    (out / "rank-deficient" / "stray.txt").write_text("x")
     _run(["report", "--preset", "smoke", "--tasks", "3", "--sections", "rank-deficient", "--out", str(out), "--resume"])
+    assert not (out / "rank-deficient" / "stray.txt").exists()
     rerun = json.loads((out / "units" / "rank-deficient.json").read_text())
     assert rerun["settings"]["n_tasks"] == 3 and rerun["data"]["summary"]["n_tasks"] == 3
     # a partial rerun keeps the other units on the page; units of another code version are marked stale
