@@ -25,7 +25,9 @@ import argparse
 import math
 import os
 import shlex
+import signal
 import sys
+import threading
 import zipfile
 from pathlib import Path
 from typing import Any, Sequence
@@ -441,14 +443,32 @@ def _interrupted(args: argparse.Namespace, argv: Sequence[str]) -> str:
     return f"interrupted: the finished rows and methods are in {out}/<row>/; continue with:\n  {again}"
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill PID``), raised in the main thread by `main`'s handler. It is a
+    `KeyboardInterrupt`, so a termination takes Ctrl-C's path: what finished is saved, and the
+    process pool's ``finally`` stops the worker processes. Without it Python would exit at once
+    and leave the workers (spawned processes, which a ``kill`` of the parent does not reach)
+    running their units to the end."""
+
+
+def _raise_terminated(signum: int, frame: Any) -> None:
+    raise Terminated(f"signal {signum}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m comparisons`` and the ``sedc`` console script.
 
     Returns 0 on success, 2 for a usage error (a clear ``error: ...`` line on standard error),
-    130 when interrupted (Ctrl-C), after saying what is on disk and how to resume."""
+    130 when interrupted (Ctrl-C) and 143 when terminated (SIGTERM), after saying what is on
+    disk and how to resume; either way the worker processes it started are stopped. (SIGTERM
+    is handled while `main` runs in the main thread and SIGTERM has its default action; the
+    earlier handler is put back on return.)"""
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     executor = None
+    previous = None
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        previous = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         executor = executor_of(args)
         set_threads(args)
@@ -459,12 +479,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ReportIncomplete as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print(f"\n{_interrupted(args, argv)}", file=sys.stderr, flush=True)
-        return 130
+        return 143 if isinstance(exc, Terminated) else 130
     finally:
         if executor is not None:
             executor.close()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def _dispatch(args: argparse.Namespace, argv: Sequence[str], executor: Executor) -> int:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
 import re
+import sys
 import time
 from pathlib import Path
 
@@ -497,6 +499,66 @@ def test_interrupt_after_the_first_method_leaves_it_on_disk_and_resume_continues
     again = json.loads((out / "results.json").read_text())
     assert list(again["methods"]) == ["pid", "min-energy"]
     assert again["methods"]["pid"] == summary["methods"]["pid"]
+
+
+def _children(pid: int) -> dict[int, str]:
+    """Live processes whose parent is ``pid`` (Linux ``/proc``): pid -> command line."""
+    kids = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            if int(fields[1]) == pid and fields[0] != "Z":
+                kids[int(stat.parent.name)] = (stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except (OSError, IndexError, ValueError):
+            pass
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads the process table from /proc")
+def test_sigterm_to_a_report_stops_its_unit_workers(tmp_path) -> None:
+    """``kill PID`` (SIGTERM) of a ``report`` whose units run in worker processes: exit 143, a
+    message naming ``--resume``, and the workers stopped with it, not left running their units."""
+    import signal
+    import subprocess
+
+    out, log = tmp_path / "page", tmp_path / "report.err"
+    with open(log, "w") as err_file:  # a file, not a pipe: workers left running would hold a pipe open
+        proc = subprocess.Popen([sys.executable, "-m", "comparisons", "report", "--preset", "cpu", "--sections",
+                                 "rank-deficient,nonaffine", "--units-at-once", "2", "--threads", "1", "--out", str(out), "--quiet"],
+                                cwd=tmp_path, env=_env(), stdout=subprocess.DEVNULL, stderr=err_file,
+                                preexec_fn=lambda: signal.signal(signal.SIGTERM, signal.SIG_DFL))
+    workers: dict[int, str] = {}
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and proc.poll() is None and len(workers) < 2:
+            workers = {p: c for p, c in _children(proc.pid).items() if "spawn_main" in c}
+            time.sleep(0.2)
+        assert len(workers) == 2, f"the report's two unit workers did not start:\n{log.read_text()[-3000:]}"
+        time.sleep(3.0)  # the units are running (each takes minutes at preset cpu)
+        assert proc.poll() is None
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=60)
+        deadline = time.time() + 30
+        while time.time() < deadline and any(_alive(p) for p in workers):
+            time.sleep(0.2)
+        left = [p for p in workers if _alive(p)]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for p in workers:
+            if _alive(p):
+                os.kill(p, signal.SIGKILL)
+    err = log.read_text()
+    assert proc.returncode == 143, err[-3000:]
+    assert "--resume" in err and "Traceback" not in err
+    assert not left, f"unit workers {left} still run after their report was terminated"
 
 
 def test_additions_from_the_published_method_to_sedc(tmp_path) -> None:
