@@ -945,7 +945,7 @@ EXPECTED_MINUTES: dict[str, float] = {
     "additions-burgers": 105.9, "jellyfish-published": 66.7, "robustness-pendulum": 66.2, "additions-swing39": 22.8,
     "main-burgers": 104.5, "jellyfish": 41.7, "ablate-burgers": 30.3, "additions-pendulum": 12.1, "main-swing39": 29.2,
     "dmd-order": 19.6, "ablate-pendulum": 28.5, "noise-burgers": 26.3, "main-pendulum": 22.8, "robustness-kuramoto": 15.8,
-    "dmd-gamma": 13.7, "additions-kuramoto": 8.9, "linear-check": 5.7, "ablate-kuramoto": 14.5, "sweep": 17.1,
+    "dmd-gamma": 13.7, "additions-kuramoto": 8.9, "linear-check": 5.7, "ablate-kuramoto": 14.5, "sweep": 13.3,
     "main-kuramoto": 15.4, "noise-kuramoto": 13.0, "nonaffine": 7.4, "rank-deficient": 5.8,
 }
 
