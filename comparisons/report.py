@@ -937,10 +937,8 @@ def _load_record(path: Path, settings: dict[str, Any], version: str) -> dict[str
 
 
 #: Minutes each unit took when it last ran on a two-core laptop CPU (one torch thread each,
-#: two units at a time), as the page's ``timings.json`` holds them. The main units other than
-#: burgers last ran before the main tables grew to their current rows and take longer now; the
-#: jellyfish units last ran on a larger machine. ``units_at_once > 1`` starts the longest
-#: first so that the last to finish is a short one; nothing else reads them.
+#: two units at a time), as the page's ``timings.json`` holds them. ``units_at_once > 1``
+#: starts the longest first so that the last to finish is a short one; nothing else reads them.
 EXPECTED_MINUTES: dict[str, float] = {
     "additions-burgers": 105.9, "jellyfish-published": 66.7, "robustness-pendulum": 66.2, "additions-swing39": 22.8,
     "main-burgers": 104.5, "jellyfish": 41.7, "ablate-burgers": 30.3, "additions-pendulum": 12.1, "main-swing39": 29.2,
