@@ -96,9 +96,9 @@ TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 6, "ablate-burgers":
                                            "additions-burgers": 10, "additions-pendulum": 20, "jellyfish": 20,
                                            "jellyfish-published": 20}}
 #: Main-table methods a preset leaves out of a unit: on the 39-bus grid the true-model NMPC
-#: takes 15.5 min for 50 tasks on one core (IPOPT re-solves the shrinking-horizon problem at
-#: every step), the longest single method of the report, and the paper's MPC table has no swing
-#: column; `python -m comparisons compare --system swing39 --methods nmpc` runs it.
+#: re-solves the shrinking-horizon problem with IPOPT at every step (minutes for 50 tasks on
+#: one core; the README quotes the time), and the paper's MPC table has no swing column;
+#: `python -m comparisons compare --system swing39 --methods nmpc` runs it.
 #: On the jellyfish the published forms size their U-Nets {1, 2, 4} × D with D = 256 channels
 #: (`sedc.config.SIZE_CAP`), tens of times sedc's parameters and several times its training
 #: time per step (the README's jellyfish experiment quotes both). The ``jellyfish`` unit keeps
