@@ -501,24 +501,33 @@ def test_interrupt_after_the_first_method_leaves_it_on_disk_and_resume_continues
     assert again["methods"]["pid"] == summary["methods"]["pid"]
 
 
-def _children(pid: int) -> dict[int, str]:
-    """Live processes whose parent is ``pid`` (Linux ``/proc``): pid -> command line."""
-    kids = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-            if int(fields[1]) == pid and fields[0] != "Z":
-                kids[int(stat.parent.name)] = (stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-        except (OSError, IndexError, ValueError):
-            pass
-    return kids
+def _state_and_parent(pid: int) -> tuple[str, int] | None:
+    """Process ``pid``'s state letter and parent pid from Linux ``/proc/<pid>/stat``; None once it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return fields[0], int(fields[1])
 
 
 def _alive(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
+    stat = _state_and_parent(pid)
+    return stat is not None and stat[0] != "Z"
+
+
+def _children(pid: int) -> dict[int, str]:
+    """Live processes whose parent is ``pid``: pid -> command line (a process that ends while
+    the table is read is left out)."""
+    kids = {}
+    for entry in Path("/proc").glob("[0-9]*"):
+        child = int(entry.name)
+        stat = _state_and_parent(child)
+        if stat is not None and stat[0] != "Z" and stat[1] == pid:
+            try:
+                kids[child] = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            except OSError:
+                continue
+    return kids
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads the process table from /proc")
