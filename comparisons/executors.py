@@ -25,7 +25,10 @@ exception raised by the function is not retried, it would raise again), then its
 says that the worker died and how often it was tried. Locally a worker that dies breaks
 Python's process pool: the tasks it had not finished get an `Outcome` with that reason (no
 retries). Leaving the iteration early (Ctrl-C, an exception in the caller) cancels every task
-not yet finished, on Ray as locally.
+not yet finished, on Ray as locally. On Linux a local worker also ends when its parent process
+ends without a chance to stop it (``kill -9``): each asks the kernel for a parent-death signal
+at its start (`_init_worker`). The pool must then be started, and `LocalExecutor.run`
+iterated, from a thread that outlives it (the signal follows the starting thread).
 
 Progress: with a ``progress`` sink `Executor.run` reports one line per finished task, with
 how many of the run's tasks are running and how many wait (`RayExecutor`: the running count
@@ -160,6 +163,29 @@ def _set_threads(threads: int) -> None:
     torch.set_num_threads(threads)
 
 
+#: Linux ``prctl`` option: the signal a process gets when the thread that started it ends.
+PR_SET_PDEATHSIG = 1
+
+
+def _init_worker(threads: int, parent: int) -> None:
+    """A pool worker's start: ``threads`` torch threads, and on Linux the worker ends with its
+    parent. ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` asks the kernel for SIGTERM when the parent
+    ends, however it ends (``kill -9`` included, where no handler of the parent runs to stop
+    its workers); a parent already gone before that call (the worker's parent pid is no longer
+    ``parent``) ends the worker at once. Elsewhere only the threads are set."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        except (OSError, AttributeError):  # no prctl in this C library: the parent's handlers still stop the workers
+            pass
+        if os.getppid() != parent:
+            os._exit(1)
+    _set_threads(threads)
+
+
 def _timed_call(fn: Callable[..., Any], args: tuple[Any, ...], threads: int | None) -> tuple[Any, str | None, str, float]:
     """``(value, error, node, seconds)`` of ``fn(*args)`` in this process; an exception becomes
     ``error`` (its type and message). ``threads``: torch threads to set first (None: leave)."""
@@ -175,9 +201,10 @@ def _timed_call(fn: Callable[..., Any], args: tuple[Any, ...], threads: int | No
 
 def worker_pool(jobs: int, threads: int) -> ProcessPoolExecutor:
     """``jobs`` spawned worker processes with ``threads`` torch threads each (spawn, not fork:
-    a forked torch process can deadlock on the parent's thread pool)."""
+    a forked torch process can deadlock on the parent's thread pool); on Linux each ends when
+    this process ends (`_init_worker`)."""
     return ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_set_threads, initargs=(threads,))
+                               initializer=_init_worker, initargs=(threads, os.getpid()))
 
 
 def _positive_int(value: Any, what: str) -> int:

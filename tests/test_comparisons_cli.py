@@ -531,9 +531,12 @@ def _children(pid: int) -> dict[int, str]:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads the process table from /proc")
-def test_sigterm_to_a_report_stops_its_unit_workers(tmp_path) -> None:
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGKILL"])
+def test_a_killed_report_stops_its_unit_workers(tmp_path, signame: str) -> None:
     """``kill PID`` (SIGTERM) of a ``report`` whose units run in worker processes: exit 143, a
-    message naming ``--resume``, and the workers stopped with it, not left running their units."""
+    message naming ``--resume``, and the workers stopped with it, not left running their units.
+    ``kill -9 PID`` (SIGKILL, no handler runs): the workers end all the same (the kernel's
+    parent-death signal that each worker asks for at its start)."""
     import signal
     import subprocess
 
@@ -552,7 +555,7 @@ def test_sigterm_to_a_report_stops_its_unit_workers(tmp_path) -> None:
         assert len(workers) == 2, f"the report's two unit workers did not start:\n{log.read_text()[-3000:]}"
         time.sleep(3.0)  # the units are running (each takes minutes at preset cpu)
         assert proc.poll() is None
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(getattr(signal, signame))
         proc.wait(timeout=60)
         deadline = time.time() + 30
         while time.time() < deadline and any(_alive(p) for p in workers):
@@ -565,9 +568,12 @@ def test_sigterm_to_a_report_stops_its_unit_workers(tmp_path) -> None:
             if _alive(p):
                 os.kill(p, signal.SIGKILL)
     err = log.read_text()
-    assert proc.returncode == 143, err[-3000:]
-    assert "--resume" in err and "Traceback" not in err
-    assert not left, f"unit workers {left} still run after their report was terminated"
+    if signame == "SIGTERM":
+        assert proc.returncode == 143, err[-3000:]
+        assert "--resume" in err and "Traceback" not in err
+    else:
+        assert proc.returncode == -signal.SIGKILL
+    assert not left, f"unit workers {left} still run after their report was killed by {signame}"
 
 
 def test_additions_from_the_published_method_to_sedc(tmp_path) -> None:
