@@ -18,6 +18,8 @@ Parts (select any on the command line; default: all):
     python bench/sedc.py rank_deficient nonaffine --train-size 2000
     python bench/sedc.py pendulum --set train_steps=1500 --set gsf_rounds=1
     python bench/sedc.py kuramoto --method sedc-paper              # SEDC as published
+    python bench/sedc.py burgers --save runs/bench --json runs/s50.json
+    python bench/sedc.py burgers --load runs/bench --set sampling_steps=10 --against runs/s50.json   # paired
 """
 
 from __future__ import annotations
@@ -111,6 +113,39 @@ def _oracle(system: dynamics.ControlSystem, y0: np.ndarray, yf: np.ndarray) -> t
     return ev["energy"], f"NonlinearMPC oracle (target loss {_fmt(ev['target_loss'])})"
 
 
+def _record(ev: dict[str, np.ndarray], seconds: float) -> dict[str, Any]:
+    """One execution's figures: mean target loss and energy, planning seconds, and the per-task
+    values (for `--against`'s paired comparison)."""
+    return {"target_loss": float(ev["target_loss"].mean()), "energy": float(ev["energy"].mean()), "plan_seconds": seconds,
+            "target_losses": ev["target_loss"].tolist(), "energies": ev["energy"].tolist()}
+
+
+def compare_runs(ours: dict[str, Any], theirs: dict[str, Any]) -> list[str]:
+    """Lines of a paired comparison of two runs' JSON figures, per part and execution present in
+    both with per-task values on as many tasks: d = this run − that run per task, for target
+    loss and energy, with `comparisons.report.paired_verdict` (beats / ties / loses to at two
+    standard errors of d), and the planning-time ratio."""
+    from comparisons.report import paired_verdict
+
+    lines = []
+    for part, runs in ours.items():
+        for execution, a in runs.items() if isinstance(runs, dict) else ():
+            b = theirs.get(part, {}).get(execution)
+            if not (isinstance(a, dict) and isinstance(b, dict) and "target_losses" in a and "target_losses" in b):
+                continue
+            if len(a["target_losses"]) != len(b["target_losses"]):
+                lines.append(f"{part} {execution}: not paired ({len(a['target_losses'])} against {len(b['target_losses'])} tasks)")
+                continue
+            cells = []
+            for key, label in (("target_losses", "target loss"), ("energies", "energy")):
+                word, mean, se = paired_verdict(np.asarray(a[key]), np.asarray(b[key]))
+                cells.append(f"{label} {np.mean(a[key]):.3e} against {np.mean(b[key]):.3e}: {word} (d = {mean:.2e} ± {se:.1e})")
+            cells.append(f"planning {a['plan_seconds']:.1f} s against {b['plan_seconds']:.1f} s "
+                         f"({b['plan_seconds'] / a['plan_seconds']:.2f}x)")
+            lines.append(f"{part} {execution}: " + "; ".join(cells))
+    return lines
+
+
 def kuramoto(args: argparse.Namespace) -> dict[str, Any]:
     system = dynamics.make("kuramoto")
     y0, yf = system.tasks(args.tasks, seed=args.seed)
@@ -125,7 +160,7 @@ def kuramoto(args: argparse.Namespace) -> dict[str, Any]:
         ev, s, _ = _plan(model, y0, yf, execution=execution)
         print(f"  {execution}: target loss {_fmt(ev['target_loss'])}, energy {_fmt(ev['energy'])}, "
               f"planning {s:.1f} s for {args.tasks} tasks")
-        out[execution] = {"target_loss": float(ev["target_loss"].mean()), "energy": float(ev["energy"].mean()), "plan_seconds": s}
+        out[execution] = _record(ev, s)
     ev0, _, _ = _plan(model, y0, yf, execution="closed-loop", guidance_scale=0.0)
     print(f"  closed-loop without guidance (λ = 0): target loss {_fmt(ev0['target_loss'])}, energy {_fmt(ev0['energy'])}")
     data_e = model.history["train"]["data_energy"]
@@ -186,7 +221,7 @@ def _single(name: str, args: argparse.Namespace) -> dict[str, Any]:
         ev, s, _ = _plan(model, y0, yf, execution=execution)
         print(f"  {execution}: target loss {_fmt(ev['target_loss'])}, energy {_fmt(ev['energy'])}, plan {s:.1f} s; "
               f"data energy {model.history['train']['data_energy']:.3f}")
-        out[execution] = {"target_loss": float(ev["target_loss"].mean()), "energy": float(ev["energy"].mean()), "plan_seconds": s}
+        out[execution] = _record(ev, s)
     if name == "burgers":  # one oracle task costs minutes here (see bench/classical.py)
         print("  oracle comparison not made on burgers: the NMPC oracle takes minutes per task")
         return out
@@ -227,6 +262,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--load", help="plan with the models saved in FOLDER/<part> instead of training")
     p.add_argument("--guidance", type=float, action="append", default=[], metavar="LAMBDA",
                    help="kuramoto: also plan closed loop with this guidance scale (repeatable)")
+    p.add_argument("--against", metavar="JSON",
+                   help="an earlier run's --json file: compare this run's per-task target loss and energy with it, paired")
     args = p.parse_args(argv)
     unknown = sorted(set(args.parts) - set(PARTS))
     if unknown:
@@ -240,6 +277,10 @@ def main(argv: list[str] | None = None) -> None:
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(results, fh, indent=2, default=float)
+    if args.against:
+        with open(args.against) as fh:
+            for line in compare_runs(results, json.load(fh)):
+                print(line)
 
 
 if __name__ == "__main__":
