@@ -28,7 +28,8 @@ fails is named on the page instead of shown, and ``--resume`` runs it.
 **Budget.** The main comparison runs SEDC as published and the methods of the paper's main
 table as published, their closed-loop executions, then the toolkit's planner (`sedc` and the
 ``-toolkit`` peers), the learned-model MPC, the NMPC and the oracle (`MAIN_METHODS`;
-`LEFT_OUT` drops the NMPC from swing39's at preset cpu); SEDC's variants appear in the
+`LEFT_OUT` moves three published forms of the jellyfish's to a unit of their own at preset
+cpu); SEDC's variants appear in the
 ablation and the additions. `TASKS` may give a unit fewer tasks than the preset's (the
 burgers oracle takes minutes per task), and `BUDGETS` shortens its diffusion methods' training
 (`REDUCED`, `LEAN`, `LINEAR`); the page names each unit's tasks and budget, and its command
@@ -95,18 +96,13 @@ FORMS = {"published": "as published", "baseline": "baseline", "toolkit": "toolki
 TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 6, "ablate-burgers": 20, "noise-burgers": 20, "ablate-pendulum": 20,
                                            "additions-burgers": 10, "additions-pendulum": 20, "jellyfish": 20,
                                            "jellyfish-published": 20}}
-#: Main-table methods a preset leaves out of a unit: on the 39-bus grid the true-model NMPC
-#: re-solves the shrinking-horizon problem with IPOPT at every step (minutes for 50 tasks on
-#: one core; the README quotes the time), and the paper's MPC table has no swing column;
-#: `python -m comparisons compare --system swing39 --methods nmpc` runs it.
-#: On the jellyfish the published forms size their U-Nets {1, 2, 4} × D with D = 256 channels
-#: (`sedc.config.SIZE_CAP`), tens of times sedc's parameters and several times its training
+#: Main-table methods a preset leaves out of a unit. On the jellyfish the published forms size
+#: their U-Nets {1, 2, 4} × D with D = 256 channels (`sedc.config.SIZE_CAP`), tens of times sedc's parameters and several times its training
 #: time per step (the README's jellyfish experiment quotes both). The ``jellyfish`` unit keeps
 #: one published form, the decision diffuser (the paper's second jellyfish table is SEDC against
 #: it), and leaves the others to the unit ``jellyfish-published``, on the same tasks, so that
 #: each unit fits one sitting.
-LEFT_OUT: dict[str, dict[str, tuple[str, ...]]] = {"cpu": {"main-swing39": ("nmpc",),
-                                                           "jellyfish": ("sedc-paper", "adaptdiffuser", "diffphycon")}}
+LEFT_OUT: dict[str, dict[str, tuple[str, ...]]] = {"cpu": {"jellyfish": ("sedc-paper", "adaptdiffuser", "diffphycon")}}
 #: Shorter training for the diffusion methods (`sedc.from_name`'s ``budget``: it replaces the
 #: preset's fields except where a method fixes them), so that the report fits a two-core machine.
 #: At preset cpu one SEDC model with GSF takes 11 min (kuramoto), 49 min (pendulum) and 61 min
@@ -941,7 +937,7 @@ def _load_record(path: Path, settings: dict[str, Any], version: str) -> dict[str
 #: starts the longest first so that the last to finish is a short one; nothing else reads them.
 EXPECTED_MINUTES: dict[str, float] = {
     "additions-burgers": 105.9, "jellyfish-published": 66.7, "robustness-pendulum": 66.2, "additions-swing39": 22.8,
-    "main-burgers": 104.5, "jellyfish": 41.7, "ablate-burgers": 30.3, "additions-pendulum": 12.1, "main-swing39": 29.2,
+    "main-burgers": 104.5, "jellyfish": 41.7, "ablate-burgers": 30.3, "additions-pendulum": 12.1, "main-swing39": 38.6,
     "dmd-order": 19.6, "ablate-pendulum": 28.5, "noise-burgers": 26.3, "main-pendulum": 22.8, "robustness-kuramoto": 15.8,
     "dmd-gamma": 13.7, "additions-kuramoto": 8.9, "linear-check": 5.7, "ablate-kuramoto": 14.5, "sweep": 13.3,
     "main-kuramoto": 15.4, "noise-kuramoto": 13.0, "nonaffine": 7.4, "rank-deficient": 5.8,
