@@ -18,10 +18,19 @@ torch thread unless ``--threads``:
 * with ``--ops``: the pass's self time per operator family (convolutions, Mish, GroupNorm, copies,
   the rest), from `torch.profiler`, as shares of the pass;
 * with ``--compile``: the denoiser under ``torch.compile`` (compile seconds, then ms per
-  forward and backward pass against eager).
+  forward and backward pass against eager);
+* with ``--mish``: Mish in closed form, ``x · w / (w + 2)`` with ``w = eˣ (eˣ + 2)`` (one
+  exponential, no logarithm; `ClosedFormMish`, a custom autograd function with the derivative
+  ``t + x σ(x) (1 − t²)``), against ``torch.nn.functional.mish``: its largest difference from a
+  float64 reference beside the library's, ms forward and forward + backward at the U-Net's
+  activation size (batch × 16 channels × 16 steps) and at the burgers field inverse model's
+  in planning (50 tasks × 10 transitions × 16 channels × 128 cells), and that inverse model's
+  pass with each (forward under ``no_grad``, forward + backward to its input, as guidance
+  takes it).
 
     python bench/train_step.py kuramoto
     python bench/train_step.py burgers --batches 64,256 --compile
+    python bench/train_step.py kuramoto --batches 64 --mish
 """
 
 from __future__ import annotations
@@ -32,7 +41,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 ROOT = Path(__file__).resolve().parents[1]
 # This file sits beside a benchmark named like a package: import the project from its root.
@@ -43,6 +52,68 @@ import torch  # noqa: E402
 import dynamics  # noqa: E402
 import sedc  # noqa: E402
 from sedc.training import optimise  # noqa: E402
+
+
+class ClosedFormMish(torch.autograd.Function):
+    """``mish(x) = x · tanh(softplus(x)) = x · w / (w + 2)``, ``w = n (n + 2)``, ``n = e^min(x, 20)``
+    (exact: tanh(log(1 + n)) = ((1 + n)² − 1) / ((1 + n)² + 1)); backward
+    ``t + x σ(x) (1 − t²)`` with ``t = w / (w + 2)`` saved. float32 and float64."""
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        n = x.clamp(max=20.0).exp_()
+        t = n.add(2).mul_(n)
+        t = t.div_(t + 2)
+        ctx.save_for_backward(x, t)
+        return t * x
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        x, t = ctx.saved_tensors
+        return t.square().neg_().add_(1).mul_(torch.sigmoid(x)).mul_(x).add_(t).mul_(grad)
+
+
+class _ClosedFormMishModule(torch.nn.Module):
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return ClosedFormMish.apply(x)
+
+
+def mish_report(repeat: int) -> None:
+    """The ``--mish`` lines (see the module docstring)."""
+    import torch.nn.functional as F
+
+    from sedc.inverse import FieldInverseDynamics
+
+    x = torch.linspace(-60, 60, 200_001, dtype=torch.float64)
+    ref = x * torch.tanh(F.softplus(x))
+    x32 = x.float()
+    err_lib = float((F.mish(x32).double() - ref).abs().max())
+    err_ours = float((ClosedFormMish.apply(x32).double() - ref).abs().max())
+    print(f"  Mish in closed form: largest difference from float64 {err_ours:.1e} (torch's kernel {err_lib:.1e}) on [-60, 60]")
+    for label, shape in (("U-Net activation", (64, 16, 16)), ("field inverse model activation", (500, 16, 128))):
+        a = torch.randn(*shape)
+        ag = a.clone().requires_grad_(True)
+        g = torch.randn(*shape)
+        f_lib, f_ours = _ms(lambda: F.mish(a), repeat), _ms(lambda: ClosedFormMish.apply(a), repeat)
+        b_lib = _ms(lambda: torch.autograd.grad(F.mish(ag), ag, g), repeat)
+        b_ours = _ms(lambda: torch.autograd.grad(ClosedFormMish.apply(ag), ag, g), repeat)
+        print(f"    {label} {tuple(shape)}: forward {f_lib:.3f} / {f_ours:.3f} ms ({f_lib / f_ours:.2f}x), "
+              f"forward + backward {b_lib:.3f} / {b_ours:.3f} ms ({b_lib / b_ours:.2f}x) (torch's / closed form)")
+    lib = FieldInverseDynamics(16)
+    ours = copy.deepcopy(lib)
+    for block in ours.blocks:
+        block[0], block[2] = _ClosedFormMishModule(), _ClosedFormMishModule()
+    feats = torch.randn(50, 10, 3, 128)
+    fg = feats.clone().requires_grad_(True)
+    times = {}
+    for name, net in (("lib", lib), ("ours", ours)):
+        with torch.no_grad():
+            fwd = _ms(lambda: net(feats), max(repeat // 2, 2))
+        both = _ms(lambda: torch.autograd.grad(net(fg).square().sum(), fg), max(repeat // 2, 2))
+        times[name] = (fwd, both)
+    (f1, b1), (f2, b2) = times["lib"], times["ours"]
+    print(f"    field inverse model (width 16), 500 transitions: forward {f1:.1f} / {f2:.1f} ms ({f1 / f2:.2f}x), "
+          f"forward + backward {b1:.1f} / {b2:.1f} ms ({b1 / b2:.2f}x)")
 
 
 def _ms(fn: Callable[[], object], repeat: int, warm: int = 3) -> float:
@@ -85,6 +156,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--batches", default="32,64,128,256,512", help="batch sizes of the whole-step timing")
     p.add_argument("--compile", action="store_true", help="also time torch.compile (minutes of compilation)")
     p.add_argument("--ops", action="store_true", help="also profile the pass by operator family")
+    p.add_argument("--mish", action="store_true", help="also time Mish in closed form against torch's kernel")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     system = dynamics.make(args.system)
@@ -157,6 +229,9 @@ def main(argv: list[str] | None = None) -> None:
         optimise(model, pick, args.repeat, 1e-3, gen, "timed")
         ms = (time.perf_counter() - t0) / args.repeat * 1e3
         print(f"  training step, batch {b:4d}: {ms:7.1f} ms ({ms / b:.2f} ms per trajectory)")
+
+    if args.mish:
+        mish_report(args.repeat)
 
     if args.compile:
         eager = _ms(pass_of(model.denoiser), args.repeat)
