@@ -20,6 +20,7 @@ Parts (select any on the command line; default: all):
     python bench/sedc.py kuramoto --method sedc-paper              # SEDC as published
     python bench/sedc.py burgers --save runs/bench --json runs/s50.json
     python bench/sedc.py burgers --load runs/bench --set sampling_steps=10 --against runs/s50.json   # paired
+    python bench/sedc.py --compare runs/s10.json runs/s50.json                                        # the same, afterwards
 """
 
 from __future__ import annotations
@@ -124,7 +125,10 @@ def compare_runs(ours: dict[str, Any], theirs: dict[str, Any]) -> list[str]:
     """Lines of a paired comparison of two runs' JSON figures, per part and execution present in
     both with per-task values on as many tasks: d = this run − that run per task, for target
     loss and energy, with `comparisons.report.paired_verdict` (beats / ties / loses to at two
-    standard errors of d), and the planning-time ratio."""
+    standard errors of d), the tasks on which this run is lower and the two-sided Wilcoxon
+    signed-rank p, and the planning-time ratio."""
+    from scipy.stats import wilcoxon
+
     from comparisons.report import paired_verdict
 
     lines = []
@@ -138,8 +142,11 @@ def compare_runs(ours: dict[str, Any], theirs: dict[str, Any]) -> list[str]:
                 continue
             cells = []
             for key, label in (("target_losses", "target loss"), ("energies", "energy")):
-                word, mean, se = paired_verdict(np.asarray(a[key]), np.asarray(b[key]))
-                cells.append(f"{label} {np.mean(a[key]):.3e} against {np.mean(b[key]):.3e}: {word} (d = {mean:.2e} ± {se:.1e})")
+                x, y = np.asarray(a[key]), np.asarray(b[key])
+                word, mean, se = paired_verdict(x, y)
+                rank = f"Wilcoxon p = {wilcoxon(x, y).pvalue:.2g}" if np.any(x != y) else "equal on every task"
+                cells.append(f"{label} {x.mean():.3e} against {y.mean():.3e}: {word} (d = {mean:.2e} ± {se:.1e}; "
+                             f"lower on {int((x < y).sum())} of {x.size} tasks, {rank})")
             cells.append(f"planning {a['plan_seconds']:.1f} s against {b['plan_seconds']:.1f} s "
                          f"({b['plan_seconds'] / a['plan_seconds']:.2f}x)")
             lines.append(f"{part} {execution}: " + "; ".join(cells))
@@ -264,7 +271,14 @@ def main(argv: list[str] | None = None) -> None:
                    help="kuramoto: also plan closed loop with this guidance scale (repeatable)")
     p.add_argument("--against", metavar="JSON",
                    help="an earlier run's --json file: compare this run's per-task target loss and energy with it, paired")
+    p.add_argument("--compare", nargs=2, metavar=("THIS", "THAT"),
+                   help="only compare two runs' --json files, paired (d = THIS − THAT), and run nothing")
     args = p.parse_args(argv)
+    if args.compare:
+        with open(args.compare[0]) as a, open(args.compare[1]) as b:
+            for line in compare_runs(json.load(a), json.load(b)):
+                print(line)
+        return
     unknown = sorted(set(args.parts) - set(PARTS))
     if unknown:
         p.error(f"unknown part(s) {', '.join(unknown)}; choose from {', '.join(PARTS)}")
