@@ -44,6 +44,7 @@ import pickle
 import socket
 import sys
 import time
+import warnings
 from abc import ABC, abstractmethod
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -172,15 +173,14 @@ def _init_worker(threads: int, parent: int) -> None:
     parent. ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` asks the kernel for SIGTERM when the parent
     ends, however it ends (``kill -9`` included, where no handler of the parent runs to stop
     its workers); a parent already gone before that call (the worker's parent pid is no longer
-    ``parent``) ends the worker at once. Elsewhere only the threads are set."""
+    ``parent``) ends the worker at once; a failed call warns. Elsewhere only the threads are set."""
     if sys.platform.startswith("linux"):
         import ctypes
         import signal
 
-        try:
-            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
-        except (OSError, AttributeError):  # no prctl in this C library: the parent's handlers still stop the workers
-            pass
+        if ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
+            warnings.warn(f"prctl(PR_SET_PDEATHSIG) failed ({os.strerror(ctypes.get_errno())}): this worker "
+                          "outlives a parent killed with SIGKILL", RuntimeWarning, stacklevel=1)
         if os.getppid() != parent:
             os._exit(1)
     _set_threads(threads)

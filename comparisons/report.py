@@ -28,9 +28,8 @@ fails is named on the page instead of shown, and ``--resume`` runs it.
 **Budget.** The main comparison runs SEDC as published and the methods of the paper's main
 table as published, their closed-loop executions, then the toolkit's planner (`sedc` and the
 ``-toolkit`` peers), the learned-model MPC, the NMPC and the oracle (`MAIN_METHODS`;
-`LEFT_OUT` moves three published forms of the jellyfish's to a unit of their own at preset
-cpu); SEDC's variants appear in the
-ablation and the additions. `TASKS` may give a unit fewer tasks than the preset's (the
+`LEFT_OUT` moves three of the jellyfish's published forms to a unit of their own at preset
+cpu); SEDC's variants appear in the ablation and the additions. `TASKS` may give a unit fewer tasks than the preset's (the
 burgers oracle takes minutes per task), and `BUDGETS` shortens its diffusion methods' training
 (`REDUCED`, `LEAN`, `LINEAR`); the page names each unit's tasks and budget, and its command
 reproduces them (``--budget FIELD=VALUE``). The page's per-unit table gives what each unit
@@ -97,8 +96,9 @@ TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 6, "ablate-burgers":
                                            "additions-burgers": 10, "additions-pendulum": 20, "jellyfish": 20,
                                            "jellyfish-published": 20}}
 #: Main-table methods a preset leaves out of a unit. On the jellyfish the published forms size
-#: their U-Nets {1, 2, 4} × D with D = 256 channels (`sedc.config.SIZE_CAP`), tens of times sedc's parameters and several times its training
-#: time per step (the README's jellyfish experiment quotes both). The ``jellyfish`` unit keeps
+#: their U-Nets {1, 2, 4} × D with D = 256 channels (`sedc.config.SIZE_CAP`), tens of times
+#: sedc's parameters and several times its training time per step (the README's jellyfish
+#: experiment quotes both). The ``jellyfish`` unit keeps
 #: one published form, the decision diffuser (the paper's second jellyfish table is SEDC against
 #: it), and leaves the others to the unit ``jellyfish-published``, on the same tasks, so that
 #: each unit fits one sitting.
