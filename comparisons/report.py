@@ -105,8 +105,8 @@ TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 6, "ablate-burgers":
 LEFT_OUT: dict[str, dict[str, tuple[str, ...]]] = {"cpu": {"jellyfish": ("sedc-paper", "adaptdiffuser", "diffphycon")}}
 #: Shorter training for the diffusion methods (`sedc.from_name`'s ``budget``: it replaces the
 #: preset's fields except where a method fixes them), so that the report fits a two-core machine.
-#: At preset cpu one SEDC model with GSF takes 11 min (kuramoto), 49 min (pendulum) and 61 min
-#: (burgers) on one core (`python bench/sedc.py`); the main table trains seven learned methods
+#: At preset cpu one SEDC model with GSF takes from minutes (kuramoto) to most of an hour
+#: (burgers) on one core (the README's `python bench/sedc.py` figures); the main table trains seven learned methods
 #: and the ablation seven models per system (``sedc-no-gsf`` takes ``sedc``'s weights from
 #: before GSF). Every unit runs on one of these budgets: the kuramoto main table on
 #: ``REDUCED`` like every other kuramoto table (its SEDC is then the same model as the noise
@@ -860,9 +860,9 @@ def verdicts(summaries: dict[str, Any], folders: dict[str, Path] | None = None) 
                      f"SEDC's best, at energy {ms[m]['energy']:.3g}).")
         oracle = ms.get("oracle")
         if oracle and oracle["status"] == "ok" and oracle["energy"]:
-            text += (" SEDC's energy: " + ", ".join(f"{EXECUTIONS[m]} {ms[m]['energy'] / oracle['energy']:.2f}× the oracle's"
-                                                   for m in runs)
-                     + f" ({oracle['energy']:.3g}; oracle target loss {oracle['target_loss']:.2g}).")
+            text += (f" SEDC's energy against the oracle's {oracle['energy']:.3g} (oracle target loss "
+                     f"{oracle['target_loss']:.2g}): "
+                     + ", ".join(f"{EXECUTIONS[m]} {ms[m]['energy'] / oracle['energy']:#.3g}×" for m in runs) + ".")
         lines.append(f"- **{name}**: {text}")
     return "\n".join(lines) + "\n"
 

@@ -102,3 +102,32 @@ def test_every_beats_in_the_pages_summary_passes_its_paired_test() -> None:
                     assert rep.paired_verdict(a, b)[0] == "beats", (name, ours, rival)
                     checked += 1
     assert checked > 0
+
+
+def test_the_summarys_energy_ratios_are_the_records_to_three_figures() -> None:
+    """Each "SEDC's energy against the oracle's" ratio in the summary equals the record's energy
+    over the oracle's to three significant figures, however small (a ratio of 0.0038 once read
+    "0.00×")."""
+    import re
+
+    from comparisons import report as rep
+
+    summaries = {}
+    for path in sorted((PAGE / "units").glob("main-*.json")):
+        data = json.loads(path.read_text())["data"]
+        summaries[data["system"]] = data["summary"]
+    text = rep.verdicts(summaries)
+    labels = {v: k for k, v in rep.EXECUTIONS.items()}
+    checked = 0
+    for name, summary in summaries.items():
+        ms = summary["methods"]
+        if ms.get("oracle", {}).get("status") != "ok":
+            continue
+        line = next(x for x in text.splitlines() if x.startswith(f"- **{name}**"))
+        tail = line.split("SEDC's energy against the oracle's ", 1)[1].split("): ", 1)[1].rstrip(".")
+        for label, ratio in re.findall(r"((?:as published, )?(?:open|closed) loop) ([0-9.e+-]+)×", tail):
+            m = labels[label]
+            want = ms[m]["energy"] / ms["oracle"]["energy"]
+            assert float(ratio) == pytest.approx(want, rel=5e-3), (name, m, ratio, want)
+            checked += 1
+    assert checked >= 8
