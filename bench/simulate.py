@@ -4,6 +4,7 @@ Run by hand (not in CI):
 
     python bench/simulate.py                 # the sizes
     python bench/simulate.py --quick         # small sizes, seconds
+    python bench/simulate.py --threads 2     # two torch and BLAS threads (default one)
 
 For each system it times ``system.simulate`` on a batch of the dataset's size (kuramoto
 20 000, pendulum 90 000, burgers 1 000; 20 000 for the small cards) and a scipy loop
@@ -14,14 +15,13 @@ trajectories, and prints both per-trajectory costs and their ratio, measured in 
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
 import numpy as np
 import scipy.integrate
-import torch
 
 import dynamics
+from comparisons.executors import set_threads
 from dynamics.ops import NumpyOps
 
 SIZES = {"kuramoto": 20_000, "pendulum": 90_000, "burgers": 1_000, "swing39": 20_000}
@@ -45,8 +45,10 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="1/20 of the sizes")
     parser.add_argument("--systems", default=",".join(dynamics.names()))
     parser.add_argument("--scipy-trajectories", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch and BLAS threads (comparisons.executors.set_threads; default 1)")
     args = parser.parse_args()
-    torch.set_num_threads(os.cpu_count() or 1)
+    set_threads(args.threads)
     print(f"{'system':22s} {'batch':>7s} {'seconds':>9s} {'traj/s':>10s} {'scipy s/traj':>13s} {'speed-up':>9s} {'target':>8s}")
     for name in args.systems.split(","):
         system = dynamics.make(name)

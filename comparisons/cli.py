@@ -413,8 +413,9 @@ def _ready(out: Path, executor: Executor) -> None:
 
 
 def set_threads(args: argparse.Namespace) -> int:
-    """Apply ``--threads`` to torch (see its help for the default); returns the count."""
-    import torch
+    """Apply ``--threads`` (its help gives the default) to torch and to the BLAS library under
+    NumPy (`comparisons.executors.set_threads`); returns the count."""
+    from .executors import set_threads as set_torch_and_blas_threads
 
     jobs = getattr(args, "jobs", 1)
     if jobs < 1:
@@ -425,7 +426,7 @@ def set_threads(args: argparse.Namespace) -> int:
     if n < 1:
         raise ValueError(f"--threads must be a positive integer; got {n}")
     args.threads = n
-    torch.set_num_threads(n)
+    set_torch_and_blas_threads(n)
     return n
 
 

@@ -158,10 +158,20 @@ def node_name() -> str:
     return host
 
 
-def _set_threads(threads: int) -> None:
+def set_threads(threads: int) -> None:
+    """``threads`` torch threads and as many BLAS threads (NumPy's and SciPy's OpenBLAS or MKL,
+    through `threadpoolctl`) in this process. The BLAS pool falls into the trap of
+    `default_threads` too: left at its default of one thread per CPU, a NumPy matrix product
+    above OpenBLAS's threading threshold (swing39's simulator at batch 8000, a least-squares
+    fit on every transition) waits for a thread that shares its core with a busy process."""
     import torch
+    from threadpoolctl import threadpool_limits
 
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be a positive int; got {threads!r}")
     torch.set_num_threads(threads)
+    threadpool_limits(threads, user_api="blas")  # applies now and stays: only a `with` block would restore it
+
 
 
 #: Linux ``prctl`` option: the signal a process gets when the thread that started it ends.
@@ -169,8 +179,8 @@ PR_SET_PDEATHSIG = 1
 
 
 def _init_worker(threads: int, parent: int) -> None:
-    """A pool worker's start: ``threads`` torch threads, and on Linux the worker ends with its
-    parent. ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` asks the kernel for SIGTERM when the parent
+    """A pool worker's start: ``threads`` torch and BLAS threads (`set_threads`), and on Linux
+    the worker ends with its parent. ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` asks the kernel for SIGTERM when the parent
     ends, however it ends (``kill -9`` included, where no handler of the parent runs to stop
     its workers); a parent already gone before that call (the worker's parent pid is no longer
     ``parent``) ends the worker at once; a failed call warns. Elsewhere only the threads are set."""
@@ -183,14 +193,14 @@ def _init_worker(threads: int, parent: int) -> None:
                           "outlives a parent killed with SIGKILL", RuntimeWarning, stacklevel=1)
         if os.getppid() != parent:
             os._exit(1)
-    _set_threads(threads)
+    set_threads(threads)
 
 
 def _timed_call(fn: Callable[..., Any], args: tuple[Any, ...], threads: int | None) -> tuple[Any, str | None, str, float]:
     """``(value, error, node, seconds)`` of ``fn(*args)`` in this process; an exception becomes
-    ``error`` (its type and message). ``threads``: torch threads to set first (None: leave)."""
+    ``error`` (its type and message). ``threads``: torch and BLAS threads to set first (None: leave)."""
     if threads is not None:
-        _set_threads(threads)
+        set_threads(threads)
     start = time.perf_counter()
     try:
         value, error = fn(*args), None

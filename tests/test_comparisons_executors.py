@@ -446,3 +446,46 @@ def test_local_tasks_of_one_group_never_run_at_once(plugin, tmp_path) -> None:
     assert started["b"] >= ended["a"]
     assert started["free"] < ended["a"]
     assert lines[-1].endswith("0 running, 0 pending")
+
+
+def _blas_threads() -> set[int]:
+    from threadpoolctl import threadpool_info
+
+    return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
+
+def test_set_threads_limits_torch_and_numpys_blas_and_refuses_a_bad_count() -> None:
+    """The thread policy reaches NumPy's BLAS pool too: left at one thread per CPU, a NumPy
+    product above OpenBLAS's threshold waits for a thread that shares its core with a busy
+    process, as torch's threads did."""
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    before = torch.get_num_threads()
+    with threadpool_limits(limits=None):  # restores the BLAS pool after the test
+        try:
+            executors.set_threads(1)
+            assert torch.get_num_threads() == 1 and _blas_threads() <= {1}
+            if (os.cpu_count() or 1) > 1 and _blas_threads():
+                executors.set_threads(2)
+                assert torch.get_num_threads() == 2 and _blas_threads() == {2}
+        finally:
+            torch.set_num_threads(before)
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="threads must be a positive int"):
+            executors.set_threads(bad)
+
+
+def test_the_command_lines_thread_count_reaches_blas() -> None:
+    import argparse
+
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    before = torch.get_num_threads()
+    with threadpool_limits(limits=None):
+        try:
+            assert cli.set_threads(argparse.Namespace(threads=1, jobs=1, preset="cpu")) == 1
+            assert torch.get_num_threads() == 1 and _blas_threads() <= {1}
+        finally:
+            torch.set_num_threads(before)
