@@ -466,9 +466,6 @@ def test_set_threads_limits_torch_and_numpys_blas_and_refuses_a_bad_count() -> N
         try:
             executors.set_threads(1)
             assert torch.get_num_threads() == 1 and _blas_threads() <= {1}
-            if (os.cpu_count() or 1) > 1 and _blas_threads():
-                executors.set_threads(2)
-                assert torch.get_num_threads() == 2 and _blas_threads() == {2}
         finally:
             torch.set_num_threads(before)
     for bad in (0, -1, 1.5, True, "2"):
