@@ -264,7 +264,7 @@ def against(system_name: str, rev: str, train_size: int, tasks: int, seed: int, 
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("systems", nargs="*", default=list(SYSTEMS), choices=SYSTEMS)
+    p.add_argument("systems", nargs="*", help=f"any of {', '.join(SYSTEMS)} (default: all)")
     p.add_argument("--against", default=None, metavar="REV", help="git revision to time this tree against")
     p.add_argument("--no-profile", action="store_true", help="skip the profile")
     p.add_argument("--train-size", type=int, default=2000)
@@ -274,6 +274,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--budget", type=budget_item, action="append", default=[], metavar="FIELD=VALUE",
                    help="SEDCConfig field for both trees (e.g. --budget train_steps=500); repeatable")
     args = p.parse_args(argv)
+    args.systems = args.systems or list(SYSTEMS)  # argparse checks a list default against choices as one value
+    if not set(args.systems) <= set(SYSTEMS):
+        p.error(f"systems: any of {', '.join(SYSTEMS)}; got {' '.join(args.systems)}")
     budget = dict(args.budget)
     import torch
 

@@ -64,13 +64,16 @@ def _spinners(n: int) -> list[subprocess.Popen]:
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("systems", nargs="*", default=list(SYSTEMS), choices=SYSTEMS)
+    p.add_argument("systems", nargs="*", help=f"any of {', '.join(SYSTEMS)} (default: all)")
     p.add_argument("--steps", type=int, default=40, help="training and inverse-model steps (default 40)")
     p.add_argument("--repeat", type=int, default=1, help="runs per command, the fastest kept (default 1)")
     p.add_argument("--busy", type=int, default=max(1, (os.cpu_count() or 2) // 2),
                    help="spinning processes of the loaded case (default: one per two CPUs)")
     p.add_argument("--loads", default="idle,loaded", help="which cases, comma-separated (default idle,loaded)")
     args = p.parse_args(argv)
+    args.systems = args.systems or list(SYSTEMS)  # argparse checks a list default against choices as one value
+    if not set(args.systems) <= set(SYSTEMS):
+        p.error(f"systems: any of {', '.join(SYSTEMS)}; got {' '.join(args.systems)}")
     loads = [w for w in args.loads.split(",") if w]
     if not set(loads) <= {"idle", "loaded"}:
         p.error(f"--loads takes idle and/or loaded; got {args.loads!r}")
