@@ -173,7 +173,6 @@ def set_threads(threads: int) -> None:
     threadpool_limits(threads, user_api="blas")  # applies now and stays: only a `with` block would restore it
 
 
-
 #: Linux ``prctl`` option: the signal a process gets when the thread that started it ends.
 PR_SET_PDEATHSIG = 1
 

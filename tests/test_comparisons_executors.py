@@ -454,35 +454,35 @@ def _blas_threads() -> set[int]:
     return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
 
 
-def test_set_threads_limits_torch_and_numpys_blas_and_refuses_a_bad_count() -> None:
-    """The thread policy reaches NumPy's BLAS pool too: left at one thread per CPU, a NumPy
-    product above OpenBLAS's threshold waits for a thread that shares its core with a busy
-    process, as torch's threads did."""
-    import torch
-    from threadpoolctl import threadpool_limits
-
-    before = torch.get_num_threads()
-    with threadpool_limits(limits=None):  # restores the BLAS pool after the test
-        try:
-            executors.set_threads(1)
-            assert torch.get_num_threads() == 1 and _blas_threads() <= {1}
-        finally:
-            torch.set_num_threads(before)
-    for bad in (0, -1, 1.5, True, "2"):
-        with pytest.raises(ValueError, match="threads must be a positive int"):
-            executors.set_threads(bad)
-
-
-def test_the_command_lines_thread_count_reaches_blas() -> None:
-    import argparse
-
+@pytest.fixture
+def restored_threads():
+    """Torch's thread count and the BLAS pools as they were before the test."""
     import torch
     from threadpoolctl import threadpool_limits
 
     before = torch.get_num_threads()
     with threadpool_limits(limits=None):
-        try:
-            assert cli.set_threads(argparse.Namespace(threads=1, jobs=1, preset="cpu")) == 1
-            assert torch.get_num_threads() == 1 and _blas_threads() <= {1}
-        finally:
-            torch.set_num_threads(before)
+        yield
+        torch.set_num_threads(before)
+
+
+def test_set_threads_limits_torch_and_numpys_blas_and_refuses_a_bad_count(restored_threads) -> None:
+    """The thread policy reaches NumPy's BLAS pool too: left at one thread per CPU, a NumPy
+    product above OpenBLAS's threshold waits for a thread that shares its core with a busy
+    process, as torch's threads did."""
+    import torch
+
+    executors.set_threads(1)
+    assert torch.get_num_threads() == 1 and _blas_threads() <= {1}
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="threads must be a positive int"):
+            executors.set_threads(bad)
+
+
+def test_the_command_lines_thread_count_reaches_blas(restored_threads) -> None:
+    import argparse
+
+    import torch
+
+    assert cli.set_threads(argparse.Namespace(threads=1, jobs=1, preset="cpu")) == 1
+    assert torch.get_num_threads() == 1 and _blas_threads() <= {1}

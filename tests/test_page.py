@@ -70,6 +70,15 @@ def test_the_page_has_tables_to_check() -> None:
     assert len(TABLES) > 100 and {t[1] for t in TABLES} >= {"kuramoto", "pendulum", "burgers", "swing39", "jellyfish"}
 
 
+def _main_summaries() -> tuple[dict[str, dict], dict[str, Path]]:
+    """Per system, the main comparison's stored summary and its folder on the page."""
+    summaries, folders = {}, {}
+    for path in sorted((PAGE / "units").glob("main-*.json")):
+        data = json.loads(path.read_text())["data"]
+        summaries[data["system"]], folders[data["system"]] = data["summary"], PAGE / path.stem
+    return summaries, folders
+
+
 def test_every_beats_in_the_pages_summary_passes_its_paired_test() -> None:
     """The summary as the page writes it from its own records: each "beats" re-tested on the
     saved per-task scores, and each execution of SEDC set only against methods of its own."""
@@ -77,10 +86,7 @@ def test_every_beats_in_the_pages_summary_passes_its_paired_test() -> None:
 
     from comparisons import report as rep
 
-    summaries, folders = {}, {}
-    for path in sorted((PAGE / "units").glob("main-*.json")):
-        data = json.loads(path.read_text())["data"]
-        summaries[data["system"]], folders[data["system"]] = data["summary"], PAGE / path.stem
+    summaries, folders = _main_summaries()
     assert summaries
     text = rep.verdicts(summaries, folders)
     checked = 0
@@ -112,10 +118,7 @@ def test_the_summarys_energy_ratios_are_the_records_to_three_figures() -> None:
 
     from comparisons import report as rep
 
-    summaries = {}
-    for path in sorted((PAGE / "units").glob("main-*.json")):
-        data = json.loads(path.read_text())["data"]
-        summaries[data["system"]] = data["summary"]
+    summaries, _ = _main_summaries()
     text = rep.verdicts(summaries)
     labels = {v: k for k, v in rep.EXECUTIONS.items()}
     checked = 0
