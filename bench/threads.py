@@ -8,13 +8,15 @@ waiting (``OMP_WAIT_POLICY=PASSIVE``) and with no ``--threads`` at all (the defa
 `comparisons.executors.default_threads`), first on the machine as it is and then beside
 ``--busy`` spinning processes (default: one per two CPUs, the "loaded machine" of the thread
 issue). Prints wall seconds per row and the default's ratio to the best fixed choice in each
-load; ``--repeat`` runs each command that many times and keeps the fastest.
+load; ``--repeat`` runs each command that many times and keeps the fastest; ``--choices``
+runs only some of the four (``1``, ``2``, ``passive``, ``default``).
 
 Run it on an otherwise idle machine: the "idle" rows mean idle only then.
 
     python bench/threads.py                       # kuramoto, pendulum and burgers
     python bench/threads.py kuramoto --steps 80 --repeat 2
     python bench/threads.py burgers --loads loaded --repeat 3
+    python bench/threads.py pendulum --loads loaded --choices 1,default --repeat 3
 """
 
 from __future__ import annotations
@@ -33,13 +35,13 @@ sys.path.insert(0, str(ROOT))
 from comparisons.executors import default_threads  # noqa: E402
 
 SYSTEMS = ("kuramoto", "pendulum", "burgers")
-#: (label, extra command-line arguments, extra environment)
-CHOICES = (
-    ("--threads 1", ["--threads", "1"], {}),
-    ("--threads 2", ["--threads", "2"], {}),
-    ("--threads 2, passive OpenMP", ["--threads", "2"], {"OMP_WAIT_POLICY": "PASSIVE"}),
-    ("default", [], {}),
-)
+#: key (``--choices``) -> (label, extra command-line arguments, extra environment)
+CHOICES = {
+    "1": ("--threads 1", ["--threads", "1"], {}),
+    "2": ("--threads 2", ["--threads", "2"], {}),
+    "passive": ("--threads 2, passive OpenMP", ["--threads", "2"], {"OMP_WAIT_POLICY": "PASSIVE"}),
+    "default": ("default", [], {}),
+}
 
 
 def _command(system: str, steps: int, out: str) -> list[str]:
@@ -70,6 +72,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--busy", type=int, default=max(1, (os.cpu_count() or 2) // 2),
                    help="spinning processes of the loaded case (default: one per two CPUs)")
     p.add_argument("--loads", default="idle,loaded", help="which cases, comma-separated (default idle,loaded)")
+    p.add_argument("--choices", default=",".join(CHOICES),
+                   help=f"which thread choices, comma-separated, of {', '.join(CHOICES)} (default all)")
     args = p.parse_args(argv)
     args.systems = args.systems or list(SYSTEMS)  # argparse checks a list default against choices as one value
     if not set(args.systems) <= set(SYSTEMS):
@@ -77,6 +81,9 @@ def main(argv: list[str] | None = None) -> None:
     loads = [w for w in args.loads.split(",") if w]
     if not set(loads) <= {"idle", "loaded"}:
         p.error(f"--loads takes idle and/or loaded; got {args.loads!r}")
+    choices = [c for c in args.choices.split(",") if c]
+    if not choices or not set(choices) <= set(CHOICES):
+        p.error(f"--choices takes some of {', '.join(CHOICES)}; got {args.choices!r}")
     print(f"{os.cpu_count()} CPUs; loaded = beside {args.busy} spinning process(es); {args.steps} steps; "
           f"fastest of {args.repeat}")
     for system in args.systems:
@@ -85,7 +92,7 @@ def main(argv: list[str] | None = None) -> None:
             try:
                 times = {}
                 with tempfile.TemporaryDirectory() as tmp:
-                    for label, extra, env in CHOICES:
+                    for label, extra, env in (CHOICES[c] for c in choices):
                         cmd = _command(system, args.steps, os.path.join(tmp, "out")) + extra
                         times[label] = _time(cmd, env, args.repeat)
                     picked = default_threads()  # what the default saw under this load, probed again here
@@ -93,10 +100,12 @@ def main(argv: list[str] | None = None) -> None:
                 for s in spin:
                     s.kill()
                     s.wait()
-            fixed = min(v for k, v in times.items() if k != "default")
             for label, seconds in times.items():
                 print(f"  {system:9s} {load:6s} {label:28s} {seconds:7.1f} s")
-            print(f"  {system:9s} {load:6s} default ({picked} thread(s)) / best fixed choice = {times['default'] / fixed:.2f}")
+            fixed = [v for k, v in times.items() if k != "default"]
+            if "default" in times and fixed:
+                print(f"  {system:9s} {load:6s} default ({picked} thread(s)) / best fixed choice = "
+                      f"{times['default'] / min(fixed):.2f}")
 
 
 if __name__ == "__main__":

@@ -26,22 +26,31 @@ torch thread unless ``--threads``:
   activation size (batch × 16 channels × 16 steps) and at the burgers field inverse model's
   in planning (50 tasks × 10 transitions × 16 channels × 128 cells), and that inverse model's
   pass with each (forward under ``no_grad``, forward + backward to its input, as guidance
-  takes it).
+  takes it); and the plain composition ``x · tanh(softplus(x))`` (softplus with PyTorch's
+  threshold 20, as Mish's own definition; backward by autograd through the three kernels) at
+  the same sizes, in that inverse model, and in the denoiser's pass and a whole training step
+  (`torch.nn.functional.mish`, which `nn.Mish` calls too, replaced by it for the timing);
+* with ``--fold``: the DMD denoiser with O2 folded through UNet2's last 1 × 1 convolution
+  (`FoldedDMD`, the same function to float rounding): its largest difference from the
+  denoiser's output, ms per forward and backward pass and per training step against the
+  denoiser as built.
 
     python bench/train_step.py kuramoto
     python bench/train_step.py burgers --batches 64,256 --compile
     python bench/train_step.py kuramoto --batches 64 --mish
+    python bench/train_step.py swing39 --batches 64 --fold
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import os
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 ROOT = Path(__file__).resolve().parents[1]
 # This file sits beside a benchmark named like a package: import the project from its root.
@@ -78,8 +87,96 @@ class _ClosedFormMishModule(torch.nn.Module):
         return ClosedFormMish.apply(x)
 
 
-def mish_report(repeat: int) -> None:
-    """The ``--mish`` lines (see the module docstring)."""
+def composed_mish(x: torch.Tensor, inplace: bool = False) -> torch.Tensor:
+    """``mish(x) = x · tanh(softplus(x))`` as three library kernels (softplus with its default
+    threshold 20, past which it returns x, as `torch.nn.functional.mish` does); autograd
+    differentiates it. ``inplace`` (which `torch.nn.Mish` passes) is ignored: a new tensor."""
+    import torch.nn.functional as F
+
+    return x * torch.tanh(F.softplus(x))
+
+
+class _ComposedMishModule(torch.nn.Module):
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return composed_mish(x)
+
+
+@contextlib.contextmanager
+def _mish_replaced(fn: Callable[[torch.Tensor], torch.Tensor]) -> Iterator[None]:
+    """``torch.nn.functional.mish`` (which `torch.nn.Mish` and the U-Net's blocks call) is ``fn``
+    inside the block."""
+    import torch.nn.functional as F
+
+    kept = F.mish
+    F.mish = fn  # type: ignore[assignment]
+    try:
+        yield
+    finally:
+        F.mish = kept
+
+
+class FoldedDMD(torch.nn.Module):
+    """A `sedc.denoiser.DMDDenoiser` (with O2) whose O2 skips the ``D c²`` output channels of
+    UNet2's last 1 × 1 convolution (weight ``W (D c², w)``, bias ``b (D c²)``, on UNet2's last
+    features ``h (B, L, w)``): with ``s[b, (i, j)] = y_c[b, i] y_c[b, j]``,
+
+        O2[b, l, d] = Σ_ij y_i (W h + b)[b, l, (d, i, j)] y_j
+                    = Σ_w Q[b, d, w] h[b, l, w] + Σ_ij s[b, (i, j)] b[(d, i, j)],
+        Q[b, d, w] = Σ_ij s[b, (i, j)] W[(d, i, j), w],
+
+    which costs ``B D c² w + B L D w`` multiplications in place of ``B L D c² w``. The same
+    function to float rounding; it shares the given denoiser's weights (a copy of UNet2 whose last
+    convolution is an identity)."""
+
+    def __init__(self, dmd: torch.nn.Module) -> None:
+        super().__init__()
+        self.dmd = dmd
+        self.unet2 = copy.copy(dmd.unet2)  # the same submodules (a dict of its own: only `final` differs)
+        self.unet2._modules = dict(dmd.unet2._modules)
+        self.unet2.final = torch.nn.Sequential(dmd.unet2.final[0], torch.nn.Identity())
+        self.last = dmd.unet2.final[1]
+
+    def forward(self, x: torch.Tensor, k: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        """``x̂0`` as `DMDDenoiser.forward`: ``(B, L, D), (B,), (B, 2N) -> (B, L, D)``."""
+        dmd = self.dmd
+        y = dmd.f_c(cond)
+        B, L, D = x.shape
+        C1 = dmd.unet1(x, k)
+        O1 = torch.einsum("bldc,bc->bld", C1.reshape(B, L, D, dmd.c), y)
+        h = self.unet2(torch.cat([x, C1], dim=-1), k)  # (B, L, w)
+        s = (y[:, :, None] * y[:, None, :]).reshape(B, -1)  # (B, c²)
+        W = self.last.weight[:, :, 0].reshape(D, dmd.c * dmd.c, -1)  # (D, c², w)
+        Q = torch.einsum("bk,dkw->bdw", s, W)
+        O2 = torch.bmm(h, Q.transpose(1, 2)) + (s @ self.last.bias.reshape(D, -1).t())[:, None, :]
+        return O1 + O2
+
+
+def fold_report(model: Any, denoiser_pass: Callable[[torch.nn.Module], Callable[[], None]], training_step: Callable[[], float],
+                x: torch.Tensor, k: torch.Tensor, cond: torch.Tensor, repeat: int) -> None:
+    """The ``--fold`` lines (see the module docstring)."""
+    dmd = model.denoiser
+    if getattr(dmd, "unet2", None) is None:
+        print("  --fold: this denoiser has no O2 (no DMD, or linear_only)")
+        return
+    folded = FoldedDMD(dmd)
+    with torch.no_grad():
+        ref = dmd(x, k, cond)
+        diff = float((folded(x, k, cond) - ref).abs().max())
+    built, fold = _ms(denoiser_pass(dmd), repeat), _ms(denoiser_pass(folded), repeat)
+    step_built = training_step()
+    model.denoiser = folded
+    try:
+        step_fold = training_step()
+    finally:
+        model.denoiser = dmd
+    print(f"  O2 folded through UNet2's last 1x1 convolution: largest difference {diff:.1e} (output up to "
+          f"{float(ref.abs().max()):.1f}); forward + backward {built:.1f} / {fold:.1f} ms ({built / fold:.2f}x), "
+          f"training step {step_built:.1f} / {step_fold:.1f} ms ({step_built / step_fold:.2f}x) (as built / folded)")
+
+
+def mish_report(repeat: int, denoiser_pass: Callable[[], None], training_step: Callable[[], float]) -> None:
+    """The ``--mish`` lines (see the module docstring); ``denoiser_pass`` runs the denoiser's
+    forward and backward pass, ``training_step`` times a whole training step (ms)."""
     import torch.nn.functional as F
 
     from sedc.inverse import FieldInverseDynamics
@@ -89,31 +186,45 @@ def mish_report(repeat: int) -> None:
     x32 = x.float()
     err_lib = float((F.mish(x32).double() - ref).abs().max())
     err_ours = float((ClosedFormMish.apply(x32).double() - ref).abs().max())
-    print(f"  Mish in closed form: largest difference from float64 {err_ours:.1e} (torch's kernel {err_lib:.1e}) on [-60, 60]")
+    err_comp = float((composed_mish(x32).double() - ref).abs().max())
+    print(f"  Mish in closed form: largest difference from float64 {err_ours:.1e} (torch's kernel {err_lib:.1e}, "
+          f"the composition {err_comp:.1e}) on [-60, 60]")
     for label, shape in (("U-Net activation", (64, 16, 16)), ("field inverse model activation", (500, 16, 128))):
         a = torch.randn(*shape)
         ag = a.clone().requires_grad_(True)
         g = torch.randn(*shape)
-        f_lib, f_ours = _ms(lambda: F.mish(a), repeat), _ms(lambda: ClosedFormMish.apply(a), repeat)
-        b_lib = _ms(lambda: torch.autograd.grad(F.mish(ag), ag, g), repeat)
-        b_ours = _ms(lambda: torch.autograd.grad(ClosedFormMish.apply(ag), ag, g), repeat)
-        print(f"    {label} {tuple(shape)}: forward {f_lib:.3f} / {f_ours:.3f} ms ({f_lib / f_ours:.2f}x), "
-              f"forward + backward {b_lib:.3f} / {b_ours:.3f} ms ({b_lib / b_ours:.2f}x) (torch's / closed form)")
+        f_lib, f_ours, f_comp = (_ms(lambda fn=fn: fn(a), repeat) for fn in (F.mish, ClosedFormMish.apply, composed_mish))
+        b_lib, b_ours, b_comp = (_ms(lambda fn=fn: torch.autograd.grad(fn(ag), ag, g), repeat)
+                                 for fn in (F.mish, ClosedFormMish.apply, composed_mish))
+        print(f"    {label} {tuple(shape)}: forward {f_lib:.3f} / {f_ours:.3f} / {f_comp:.3f} ms "
+              f"({f_lib / f_ours:.2f}x / {f_lib / f_comp:.2f}x), forward + backward {b_lib:.3f} / {b_ours:.3f} / "
+              f"{b_comp:.3f} ms ({b_lib / b_ours:.2f}x / {b_lib / b_comp:.2f}x) (torch's / closed form / composition)")
     lib = FieldInverseDynamics(16)
-    ours = copy.deepcopy(lib)
-    for block in ours.blocks:
-        block[0], block[2] = _ClosedFormMishModule(), _ClosedFormMishModule()
+    variants = {"lib": lib}
+    for name, module in (("ours", _ClosedFormMishModule), ("comp", _ComposedMishModule)):
+        net = copy.deepcopy(lib)
+        for block in net.blocks:
+            block[0], block[2] = module(), module()
+        variants[name] = net
     feats = torch.randn(50, 10, 3, 128)
     fg = feats.clone().requires_grad_(True)
     times = {}
-    for name, net in (("lib", lib), ("ours", ours)):
+    for name, net in variants.items():
         with torch.no_grad():
             fwd = _ms(lambda: net(feats), max(repeat // 2, 2))
         both = _ms(lambda: torch.autograd.grad(net(fg).square().sum(), fg), max(repeat // 2, 2))
         times[name] = (fwd, both)
-    (f1, b1), (f2, b2) = times["lib"], times["ours"]
-    print(f"    field inverse model (width 16), 500 transitions: forward {f1:.1f} / {f2:.1f} ms ({f1 / f2:.2f}x), "
-          f"forward + backward {b1:.1f} / {b2:.1f} ms ({b1 / b2:.2f}x)")
+    (f1, b1), (f2, b2), (f3, b3) = times["lib"], times["ours"], times["comp"]
+    print(f"    field inverse model (width 16), 500 transitions: forward {f1:.1f} / {f2:.1f} / {f3:.1f} ms "
+          f"({f1 / f2:.2f}x / {f1 / f3:.2f}x), forward + backward {b1:.1f} / {b2:.1f} / {b3:.1f} ms "
+          f"({b1 / b2:.2f}x / {b1 / b3:.2f}x) (torch's / closed form / composition)")
+    lib_pass = _ms(denoiser_pass, repeat)
+    lib_step = training_step()
+    with _mish_replaced(composed_mish):
+        comp_pass = _ms(denoiser_pass, repeat)
+        comp_step = training_step()
+    print(f"    denoiser forward + backward {lib_pass:.1f} / {comp_pass:.1f} ms ({lib_pass / comp_pass:.2f}x), "
+          f"training step {lib_step:.1f} / {comp_step:.1f} ms ({lib_step / comp_step:.2f}x) (torch's / composition)")
 
 
 def _ms(fn: Callable[[], object], repeat: int, warm: int = 3) -> float:
@@ -157,6 +268,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--compile", action="store_true", help="also time torch.compile (minutes of compilation)")
     p.add_argument("--ops", action="store_true", help="also profile the pass by operator family")
     p.add_argument("--mish", action="store_true", help="also time Mish in closed form against torch's kernel")
+    p.add_argument("--fold", action="store_true", help="also time the DMD denoiser with O2 folded through its last convolution")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     system = dynamics.make(args.system)
@@ -220,18 +332,25 @@ def main(argv: list[str] | None = None) -> None:
               + ", ".join(f"{name} {share:.0%}" for name, share in shares.items()))
 
     gen = torch.Generator().manual_seed(0)
-    for b in (int(v) for v in args.batches.split(",") if v):
-        def pick(g: torch.Generator, b: int = b) -> tuple[torch.Tensor, torch.Tensor]:
+
+    def step_ms(b: int) -> float:
+        """ms per training step (`sedc.training.optimise`) at batch ``b``, after three warm-up steps."""
+        def pick(g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
             return model.batch(train, torch.randint(0, len(train), (b,), generator=g).numpy())
 
         optimise(model, pick, 3, 1e-3, gen, "warm-up")
         t0 = time.perf_counter()
         optimise(model, pick, args.repeat, 1e-3, gen, "timed")
-        ms = (time.perf_counter() - t0) / args.repeat * 1e3
+        return (time.perf_counter() - t0) / args.repeat * 1e3
+
+    for b in (int(v) for v in args.batches.split(",") if v):
+        ms = step_ms(b)
         print(f"  training step, batch {b:4d}: {ms:7.1f} ms ({ms / b:.2f} ms per trajectory)")
 
     if args.mish:
-        mish_report(args.repeat)
+        mish_report(args.repeat, pass_of(model.denoiser), lambda: step_ms(B))
+    if args.fold:
+        fold_report(model, pass_of, lambda: step_ms(B), x, k, cond, args.repeat)
 
     if args.compile:
         eager = _ms(pass_of(model.denoiser), args.repeat)
