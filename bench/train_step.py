@@ -82,9 +82,15 @@ class ClosedFormMish(torch.autograd.Function):
         return t.square().neg_().add_(1).mul_(torch.sigmoid(x)).mul_(x).add_(t).mul_(grad)
 
 
-class _ClosedFormMishModule(torch.nn.Module):
+class _Elementwise(torch.nn.Module):
+    """A module that applies ``fn`` (an activation) to its input."""
+
+    def __init__(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> None:
+        super().__init__()
+        self.fn = fn
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return ClosedFormMish.apply(x)
+        return self.fn(x)
 
 
 def composed_mish(x: torch.Tensor, inplace: bool = False) -> torch.Tensor:
@@ -94,11 +100,6 @@ def composed_mish(x: torch.Tensor, inplace: bool = False) -> torch.Tensor:
     import torch.nn.functional as F
 
     return x * torch.tanh(F.softplus(x))
-
-
-class _ComposedMishModule(torch.nn.Module):
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return composed_mish(x)
 
 
 @contextlib.contextmanager
@@ -125,14 +126,14 @@ class FoldedDMD(torch.nn.Module):
         Q[b, d, w] = Σ_ij s[b, (i, j)] W[(d, i, j), w],
 
     which costs ``B D c² w + B L D w`` multiplications in place of ``B L D c² w``. The same
-    function to float rounding; it shares the given denoiser's weights (a copy of UNet2 whose last
-    convolution is an identity)."""
+    function to float rounding; it shares the given denoiser's weights (a shallow copy of UNet2,
+    with a submodule table of its own, whose last convolution is an identity)."""
 
     def __init__(self, dmd: torch.nn.Module) -> None:
         super().__init__()
         self.dmd = dmd
-        self.unet2 = copy.copy(dmd.unet2)  # the same submodules (a dict of its own: only `final` differs)
-        self.unet2._modules = dict(dmd.unet2._modules)
+        self.unet2 = copy.copy(dmd.unet2)
+        self.unet2._modules = dict(dmd.unet2._modules)  # so that replacing `final` leaves dmd's UNet2 as it is
         self.unet2.final = torch.nn.Sequential(dmd.unet2.final[0], torch.nn.Identity())
         self.last = dmd.unet2.final[1]
 
@@ -201,10 +202,10 @@ def mish_report(repeat: int, denoiser_pass: Callable[[], None], training_step: C
               f"{b_comp:.3f} ms ({b_lib / b_ours:.2f}x / {b_lib / b_comp:.2f}x) (torch's / closed form / composition)")
     lib = FieldInverseDynamics(16)
     variants = {"lib": lib}
-    for name, module in (("ours", _ClosedFormMishModule), ("comp", _ComposedMishModule)):
+    for name, fn in (("ours", ClosedFormMish.apply), ("comp", composed_mish)):
         net = copy.deepcopy(lib)
         for block in net.blocks:
-            block[0], block[2] = module(), module()
+            block[0], block[2] = _Elementwise(fn), _Elementwise(fn)
         variants[name] = net
     feats = torch.randn(50, 10, 3, 128)
     fg = feats.clone().requires_grad_(True)
