@@ -47,7 +47,7 @@ from dynamics.jellyfish import default_workers  # noqa: E402
 
 def timing(n: int) -> None:
     s = dynamics.make("jellyfish", n=n)
-    for B in (1, 16):
+    for B in (1, 4, 16):
         theta, rates = s.curves(list(range(B)))
         y = torch.as_tensor(s.rest(theta[:, 0]))
         u = torch.as_tensor(rates[:, :3])

@@ -1,6 +1,6 @@
 """What Ray costs on one machine, and what a second node buys: report units, same numbers.
 
-Default: the preset smoke report units (`--sections`, default all 15, 2 tasks each) run once
+Default: the preset smoke report units (`--sections`, default every unit of `report.UNITS`, 2 tasks each) run once
 on the local pool with 2 processes (`report --units-at-once 2`) and once on a local Ray
 instance of 2 CPUs (`report --executor ray`), one after the other in this one process; prints
 both wall clocks (Ray's including starting and stopping its instance, and that start alone)
@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -37,14 +38,51 @@ from comparisons import report as rep  # noqa: E402
 from comparisons.executors import RayExecutor  # noqa: E402
 
 
+def _timing_key(key: str) -> bool:
+    """Whether a record's field is a measured time (``seconds``, ``train_seconds``,
+    ``seconds_per_task``, ...): the only numbers that may differ between two runs."""
+    return key == "seconds" or key.endswith("_seconds") or "seconds_per" in key
+
+
 def _scores(out: Path, units: list[str]) -> dict[str, object]:
-    """Every unit's data without the measured seconds (the only numbers that may differ)."""
+    """Every unit's data without its measured times."""
     def strip(obj: object) -> object:
         if isinstance(obj, dict):
-            return {k: strip(v) for k, v in obj.items() if k not in ("train_seconds", "plan_seconds")}
+            return {k: strip(v) for k, v in obj.items() if not _timing_key(k)}
         return [strip(v) for v in obj] if isinstance(obj, list) else obj
 
     return {u: strip(json.loads((out / "units" / f"{u}.json").read_text())["data"]) for u in units}
+
+
+def _first_difference(a: object, b: object, path: str = "") -> str | None:
+    """The path of the first field where ``a`` and ``b`` differ, or None."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in sorted(set(a) | set(b), key=str):
+            if k not in a or k not in b:
+                return f"{path}/{k} (in one run only)"
+            d = _first_difference(a[k], b[k], f"{path}/{k}")
+            if d:
+                return d
+        return None
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            return f"{path} (lengths {len(a)} and {len(b)})"
+        for i, (x, y) in enumerate(zip(a, b)):
+            d = _first_difference(x, y, f"{path}[{i}]")
+            if d:
+                return d
+        return None
+    return None if a == b else f"{path}: {a!r} against {b!r}"
+
+
+def _compare(a: Path, b: Path, units: list[str]) -> None:
+    """Print whether every unit's scores agree between the two runs, and where they do not."""
+    sa, sb = _scores(a, units), _scores(b, units)
+    print(f"scores identical: {sa == sb}")
+    for u in units:
+        d = _first_difference(sa[u], sb[u])
+        if d:
+            print(f"  {u} differs first at {d}")
 
 
 def _timed(what: str, run) -> float:
@@ -60,6 +98,7 @@ def main() -> None:
     parser.add_argument("--sections", default=",".join(u.name for u in rep.UNITS), help="report units (default: all)")
     parser.add_argument("--tasks", type=int, default=2, help="tasks per unit (default 2)")
     parser.add_argument("--nodes", action="store_true", help="two Ray nodes of one CPU against one node of one CPU")
+    parser.add_argument("--keep", default=None, metavar="DIR", help="copy both runs' report folders (a, b) into DIR")
     args = parser.parse_args()
     torch.set_num_threads(1)
     units = [u.name for u in rep.select_units(tuple(args.sections.split(",")))]
@@ -104,7 +143,9 @@ def main() -> None:
             first = _timed("Ray, 1 node of 1 CPU (cluster start included)", lambda: on(1, a))
             second = _timed("Ray, 2 nodes of 1 CPU each (cluster start included)", lambda: on(2, b))
             print(f"speed-up of the second node: {first / second:.2f}")
-        print(f"scores identical: {_scores(a, units) == _scores(b, units)}")
+        _compare(a, b, units)
+        if args.keep:
+            shutil.copytree(tmp, args.keep, dirs_exist_ok=True, ignore=shutil.ignore_patterns("cache-*"))
 
 
 if __name__ == "__main__":

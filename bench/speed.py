@@ -228,8 +228,9 @@ def _fmt(x: np.ndarray) -> str:
 
 
 def against(system_name: str, rev: str, train_size: int, tasks: int, seed: int, budget: dict[str, Any],
-            threads: int) -> None:
-    """Time this tree and ``rev`` on the same data and tasks; print times, ratios and accuracies."""
+            threads: int, model_seed: int | None = None) -> None:
+    """Time this tree and ``rev`` on the same data and tasks (drawn with ``seed``), each model
+    trained with ``model_seed`` (default ``seed``); print times, ratios and accuracies."""
     import dynamics
     from dynamics.metrics import evaluate
 
@@ -245,12 +246,13 @@ def against(system_name: str, rev: str, train_size: int, tasks: int, seed: int, 
             for name, where in (("this tree", str(ROOT)), (label, tree)):
                 folder = os.path.join(tmp, name.replace(" ", "_"))
                 os.makedirs(folder)
-                np.savez(os.path.join(folder, "data.npz"), y=data.y, u=data.u, y0=y0, yf=yf, seed=seed)
+                np.savez(os.path.join(folder, "data.npz"), y=data.y, u=data.u, y0=y0, yf=yf,
+                         seed=seed if model_seed is None else model_seed)
                 results[name] = _timed_child(where, system_name, folder, budget, threads)
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", tree], check=False)
     print(f"\n{system_name}: this tree against {label}; sedc, preset cpu {budget or ''}, {train_size} trajectories, "
-          f"{tasks} tasks, {threads} thread(s)")
+          f"{tasks} tasks, {threads} thread(s), data seed {seed}, model seed {seed if model_seed is None else model_seed}")
     a, b = results["this tree"], results[label]
     print(f"  training: {a['times']['train_seconds']:.1f} s against {b['times']['train_seconds']:.1f} s "
           f"({b['times']['train_seconds'] / a['times']['train_seconds']:.2f}x faster)")
@@ -269,7 +271,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--no-profile", action="store_true", help="skip the profile")
     p.add_argument("--train-size", type=int, default=2000)
     p.add_argument("--tasks", type=int, default=50)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the data and tasks (default 0)")
+    p.add_argument("--model-seed", type=int, default=None,
+                   help="--against: seed of both trees' models, with the data and tasks of --seed (default: --seed)")
     p.add_argument("--threads", type=int, default=1, help="torch threads of every run (default 1)")
     p.add_argument("--budget", type=budget_item, action="append", default=[], metavar="FIELD=VALUE",
                    help="SEDCConfig field for both trees (e.g. --budget train_steps=500); repeatable")
@@ -285,7 +289,8 @@ def main(argv: list[str] | None = None) -> None:
         if not args.no_profile:
             profile(system_name, args.train_size, args.tasks, args.seed, budget)
         if args.against:
-            against(system_name, args.against, args.train_size, args.tasks, args.seed, budget, args.threads)
+            against(system_name, args.against, args.train_size, args.tasks, args.seed, budget, args.threads,
+                    args.model_seed)
 
 
 if __name__ == "__main__":

@@ -184,8 +184,7 @@ def _common(p: argparse.ArgumentParser, out: str, resume: str | None = None) -> 
                         "times slower than one thread)")
     p.add_argument("--jobs", type=_positive_int, default=1,
                    help="worker processes that train and plan the methods side by side, with the results of "
-                        "--jobs 1 (default 1; kuramoto --methods all --preset cpu on two cores: 31 min with --jobs 2, "
-                        "the methods' own times add up to 60)")
+                        "--jobs 1 (default 1; the README's Comparisons section times --jobs 2 on two cores)")
     p.add_argument("--executor", choices=("local", "ray"), default="local",
                    help="where the work runs: local (default; this process, or --jobs worker processes) or ray (a Ray "
                         "cluster, see --address; needs the ray extra: pip install \"sedc-toolkit[ray]\"); the numbers "

@@ -87,9 +87,9 @@ MAIN_METHODS = ("sedc-paper", "sedc-paper-cl", "decision-diffuser", "decision-di
 FORMS = {"published": "as published", "baseline": "baseline", "toolkit": "toolkit planner", "learned-model": "learned model",
          "true-model": "true model"}
 #: Tasks per unit where a preset's default (`experiments.TASKS`) would not fit the report's budget
-#: (the burgers oracle takes ~2.5 min per task on one core).
+#: (the burgers oracle takes minutes per task on one core: the main-burgers table's time per task).
 #: The LEAN ablations and noise study plan every model on 20 tasks (planning a burgers model
-#: takes ~2.2 s per task on one core, ten models a unit).
+#: takes seconds per task on one core, ten models a unit; the tables give each one's time).
 #: The jellyfish experiment plans on 20 tasks (the issue's count: each task's start is a
 #: simulated flow, and its reference, L-BFGS through the solver, takes minutes per task).
 TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 6, "ablate-burgers": 20, "noise-burgers": 20, "ablate-pendulum": 20,
