@@ -45,6 +45,7 @@ torch.set_num_threads(1)
 parser = argparse.ArgumentParser(description="A system of your own: Van der Pol with a saturating actuator")
 parser.add_argument("--smoke", action="store_true", help="tiny sizes: runs in seconds (used by the tests)")
 parser.add_argument("--out", default=".", help="folder for the figures (default: the current folder)")
+parser.add_argument("--seed", type=int, default=0, help="SEDC's model seed (default 0; the data, tasks and other methods keep seed 0)")
 args, _ = parser.parse_known_args()
 start = time.perf_counter()
 preset = "smoke" if args.smoke else "cpu"
@@ -154,7 +155,7 @@ small = {} if args.smoke else dict(train_steps=300, diffusion_steps=20, inverse_
 controllers = {
     "pid": classical.PID(system, preset=preset, seed=0),
     "oracle": classical.NonlinearMPC(system, mode="open-loop", preset=preset, seed=0),
-    "sedc": sedc.SEDC(system, preset="smoke" if args.smoke else "cpu", seed=0, quiet=True, **small),
+    "sedc": sedc.SEDC(system, preset="smoke" if args.smoke else "cpu", seed=args.seed, quiet=True, **small),
 }
 plans, scores, times = {}, {}, {}
 for name, ctrl in controllers.items():
