@@ -150,8 +150,13 @@ n_train, n_tasks = (64, 3) if args.smoke else (400, 20)
 data = system.dataset(n_train, seed=0)
 y0, yf = system.tasks(n_tasks, seed=0)
 print(f"{n_train} training trajectories (mean energy {system.energy(data.u).mean():.2f}), {n_tasks} test tasks")
+# A cut-down preset cpu, about a minute on one core. Its GSF round fine-tunes for at most 60 steps
+# (preset cpu: up to 400 at learning rate 1e-4), so it takes a larger step, 3e-4, and keeps going
+# through one validation check without improvement (patience 2): at 1e-4 and patience 1 the
+# round's weights were rejected at its first check on model seed 0 and changed little on seeds 1, 2.
 small = {} if args.smoke else dict(train_steps=300, diffusion_steps=20, inverse_steps=600, inverse_batch=512,
-                                   gsf_rounds=1, gsf_samples=32, gsf_max_steps=60, gsf_eval_every=30, gsf_patience=1)
+                                   gsf_rounds=1, gsf_samples=32, gsf_max_steps=60, gsf_eval_every=30, gsf_patience=2,
+                                   gsf_learning_rate=3e-4)
 controllers = {
     "pid": classical.PID(system, preset=preset, seed=0),
     "oracle": classical.NonlinearMPC(system, mode="open-loop", preset=preset, seed=0),
