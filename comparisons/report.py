@@ -5,7 +5,8 @@ system of the main comparison, of the ablation and of the noise study; one for e
 experiment) into ``docs/results/<unit>/`` (results.json, results.md, plots) and writes
 ``docs/results/README.md``: per table the command, preset and seeds, our numbers, the paper's
 and their ratio; a summary per system stating whether SEDC beats every baseline that ran, by
-how much, and its energy against the true-model oracle; and the time every unit took.
+how much, and its energy against the true-model oracle; per unit, which models' GSF rounds kept
+their fine-tuned weights and which discarded them (`gsf_line`); and the time every unit took.
 
 Every number on the page comes from the units' runs; nothing is typed in except the paper's
 values (`comparisons.paper`). The prose that reads a unit's figures lives in one file per unit,
@@ -891,6 +892,72 @@ def _mpc_table(summaries: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def gsf_models(data: dict[str, Any]) -> list[tuple[str, list[dict[str, Any]]]]:
+    """Every model in a unit's record ``data`` that ran GSF rounds, as ``(label, rounds)``:
+    ``rounds`` is its ``history["gsf"]`` as the harness saved it (one dict per round, with
+    ``best_step``, ``finetune_steps`` and ``validation_size``); ``label`` names the method
+    (``data["summary"]["methods"][m]``), the row and method (``data["rows"][r]["methods"][m]``:
+    ``"sedc at 100%"``) or the row alone (the additions' ``data["rows"][r]``). Methods of one
+    row whose rounds are identical (one model planned two ways: ``sedc`` and ``sedc-cl``) share
+    one label, joined by ``/``. In the record's order."""
+    found: list[tuple[str | None, str, list[dict[str, Any]]]] = []
+
+    def rounds(entry: Any) -> list[dict[str, Any]] | None:
+        g = entry.get("gsf") if isinstance(entry, dict) else None
+        ok = isinstance(g, list) and g and all(isinstance(r, dict) and "best_step" in r for r in g)
+        return g if ok else None
+
+    for m, entry in ((data.get("summary") or {}).get("methods") or {}).items():
+        if rounds(entry):
+            found.append((None, m, rounds(entry)))
+    for r, row in (data.get("rows") or {}).items():
+        if not isinstance(row, dict):
+            continue
+        if rounds(row):
+            found.append((None, r, rounds(row)))
+        for m, entry in (row.get("methods") or {}).items():
+            if rounds(entry):
+                found.append((r, m, rounds(entry)))
+    groups: dict[tuple[str | None, str], tuple[list[str], list[dict[str, Any]]]] = {}
+    for row, name, recs in found:
+        key = (row, json.dumps(recs, sort_keys=True, default=str))
+        groups.setdefault(key, ([], recs))[0].append(name)
+    return [("/".join(names) + ("" if row is None else f" at {row}"), recs) for (row, _), (names, recs) in groups.items()]
+
+
+def gsf_line(data: dict[str, Any]) -> str:
+    """The page's line on what the unit's GSF rounds did (`gsf_models`): a round is *kept*
+    when a fine-tuning step beat the round's starting weights on its validation trajectories
+    (``best_step`` > 0: the model goes on from that step's weights) or when it ran without a
+    validation check (``best_step`` None: its last step's weights), else *discarded* (the
+    starting weights are restored, and the model plans as its training before the round left
+    it). Empty where no model ran GSF."""
+    models = gsf_models(data)
+    if not models:
+        return ""
+
+    def kept(r: dict[str, Any]) -> bool:
+        return r.get("best_step") is None or r["best_step"] > 0
+
+    def one(label: str, recs: list[dict[str, Any]]) -> str:
+        if len(recs) > 1:
+            return f"{label} ({sum(map(kept, recs))} of {len(recs)} rounds kept)"
+        r = recs[0]
+        if not kept(r):
+            return label
+        if r.get("best_step") is None:
+            return f"{label} (no validation check)"
+        return f"{label} (best at step {r['best_step']} of {r.get('finetune_steps')})"
+
+    kept_by = [one(lbl, recs) for lbl, recs in models if any(map(kept, recs))]
+    dropped = [one(lbl, recs) for lbl, recs in models if not any(map(kept, recs))]
+    parts = ([f"kept by {', '.join(kept_by)}"] if kept_by else []) + (
+        [f"every round discarded by {', '.join(dropped)}"] if dropped else [])
+    return ("**GSF** (from each model's training history; a round is kept when one of its fine-tuning steps "
+            "beats the round's starting weights on its validation trajectories, else discarded, and the model "
+            "plans with the weights it had before the round): " + "; ".join(parts) + ".\n")
+
+
 def _reading(unit: str, record: dict[str, Any], folder: Path) -> str:
     """The unit's reading (`comparisons.readings`: ``comparisons/readings/<unit>.md``) with its
     figures filled from ``record``'s data and the saved controls in ``folder``; headed by the
@@ -1167,6 +1234,9 @@ def write_page(out: Path, units: list[Unit], records: dict[str, dict[str, Any]],
         body.append(u.render(records[u.name]["data"]))
         if u.findings is not None:
             body.append(u.findings(records[u.name]["data"], out / u.name))
+        gsf = gsf_line(records[u.name]["data"])
+        if gsf:
+            body.append(gsf)
         reading = _reading(u.name, records[u.name], out / u.name)
         if reading:
             body.append(reading)

@@ -153,3 +153,35 @@ def test_zero_control_is_kept_beside_the_unit(tmp_path, monkeypatch) -> None:
     np.testing.assert_array_equal(rep.zero_control(system, y0, yf, tmp_path), first)
     with pytest.raises(BaseException):  # other tasks are not in the file: simulated, so here refused
         rep.zero_control(system, y0, yf + 1.0, tmp_path)
+
+
+def test_the_gsf_line_names_kept_and_discarded_rounds_per_model() -> None:
+    """One label per model (``sedc`` and ``sedc-cl`` planned one model: identical rounds), a
+    round kept when a fine-tuning step beat its starting weights or no check ran, discarded
+    when ``best_step`` is 0; main tables, row experiments and the additions' rows alike."""
+    kept = [{"round": 1, "best_step": 100, "finetune_steps": 200}]
+    dropped = [{"round": 1, "best_step": 0, "finetune_steps": 200}]
+    main = {"summary": {"methods": {"sedc": {"gsf": dropped}, "sedc-cl": {"gsf": dropped},
+                                    "adaptdiffuser": {"gsf": kept}, "pid": {"target_loss": 1.0}}}}
+    line = rep.gsf_line(main)
+    assert "kept by adaptdiffuser (best at step 100 of 200)" in line
+    assert "every round discarded by sedc/sedc-cl." in line
+    rows = {"rows": {"10%": {"methods": {"sedc": {"gsf": kept + dropped}}},
+                     "+ gsf": {"gsf": [{"round": 1, "best_step": None, "finetune_steps": 50}]}}}
+    assert [label for label, _ in rep.gsf_models(rows)] == ["sedc at 10%", "+ gsf"]
+    line = rep.gsf_line(rows)
+    assert "sedc at 10% (1 of 2 rounds kept)" in line and "+ gsf (no validation check)" in line
+    assert "discarded by" not in line
+    assert rep.gsf_line({"summary": {"methods": {"pid": {"target_loss": 1.0}}}}) == ""
+
+
+def test_the_pages_gsf_lines_are_its_records() -> None:
+    """Every unit whose models ran GSF has the line `gsf_line` makes of its record on the page."""
+    page = (PAGE / "README.md").read_text()
+    checked = 0
+    for path in sorted((PAGE / "units").glob("*.json")):
+        line = rep.gsf_line(json.loads(path.read_text())["data"])
+        if line:
+            assert line.strip() in page, path.stem
+            checked += 1
+    assert checked >= 10
