@@ -895,7 +895,8 @@ def _mpc_table(summaries: dict[str, Any]) -> str:
 def gsf_models(data: dict[str, Any]) -> list[tuple[str, list[dict[str, Any]]]]:
     """Every model in a unit's record ``data`` that ran GSF rounds, as ``(label, rounds)``:
     ``rounds`` is its ``history["gsf"]`` as the harness saved it (one dict per round, with
-    ``best_step``, ``finetune_steps`` and ``validation_size``); ``label`` names the method
+    ``best_step``, ``finetune_steps`` and ``validation_size``; rounds that had too few usable
+    plans to fine-tune on are left out); ``label`` names the method
     (``data["summary"]["methods"][m]``), the row and method (``data["rows"][r]["methods"][m]``:
     ``"sedc at 100%"``) or the row alone (the additions' ``data["rows"][r]``). Methods of one
     row whose rounds are identical (one model planned two ways: ``sedc`` and ``sedc-cl``) share
@@ -903,9 +904,10 @@ def gsf_models(data: dict[str, Any]) -> list[tuple[str, list[dict[str, Any]]]]:
     found: list[tuple[str | None, str, list[dict[str, Any]]]] = []
 
     def rounds(entry: Any) -> list[dict[str, Any]] | None:
+        """The rounds that fine-tuned (a round with fewer than two usable plans has no ``best_step``)."""
         g = entry.get("gsf") if isinstance(entry, dict) else None
-        ok = isinstance(g, list) and g and all(isinstance(r, dict) and "best_step" in r for r in g)
-        return g if ok else None
+        tuned = [r for r in g if isinstance(r, dict) and "best_step" in r] if isinstance(g, list) else []
+        return tuned or None
 
     for m, entry in ((data.get("summary") or {}).get("methods") or {}).items():
         if rounds(entry):

@@ -79,6 +79,11 @@ print(f"SEDC ({model.num_parameters()['total']} parameters, K = {model.config.di
 for r in model.history["gsf"]:
     print(f"  GSF round {r['round']}: {r['generated']} guided plans, mean energy {r['energy']:.3f} rad²/s, "
           f"target loss {r['target_loss']:.2e} rad², pool {r['pool_size']} trajectories, {r['seconds']:.1f} s")
+    # best_step 0: no fine-tuning step beat the round's starting weights on its validation plans, so they were restored
+    if "finetune_steps" not in r:  # fewer than two plans passed: nothing to fine-tune on
+        continue
+    print(f"    fine-tuned {r['finetune_steps']} steps, validation loss {r['val_loss_before']:.4f} -> {r['val_loss_after']:.4f}: "
+          + (f"kept the weights of step {r['best_step']}" if r["best_step"] else "discarded, the weights before the round kept"))
 
 # %% [markdown]
 # ## Planning and scoring every method on the same tasks

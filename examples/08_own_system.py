@@ -174,6 +174,10 @@ t0 = time.perf_counter()
 plans["sedc-cl"] = controllers["sedc"].plan(y0, yf, execution="closed-loop")
 times["sedc-cl"] = (times["sedc"][0], time.perf_counter() - t0)
 scores["sedc-cl"] = dynamics.evaluate(system, y0, yf, plans["sedc-cl"].u)
+for r in (r for r in controllers["sedc"].history["gsf"] if "finetune_steps" in r):  # best_step 0: discarded
+    print(f"SEDC's GSF round {r['round']}: {r['generated']} plans, fine-tuned {r['finetune_steps']} steps, validation loss "
+          f"{r['val_loss_before']:.4f} -> {r['val_loss_after']:.4f}: "
+          + (f"kept the weights of step {r['best_step']}" if r["best_step"] else "discarded, the weights before the round kept"))
 j_star = scores["oracle"]["energy"]
 print("method    target loss         energy J      J / J_oracle   fit [s]   plan [s]")
 for name, ev in scores.items():
