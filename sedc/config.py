@@ -143,7 +143,7 @@ class SEDCConfig:
     gsf_max_steps: int = 1500
     """Most fine-tuning steps per GSF round."""
     gsf_eval_every: int = 100
-    """Fine-tuning steps between validation checks."""
+    """Fine-tuning steps between validation checks (the last step of a round is checked too)."""
     gsf_patience: int = 3
     """Validation checks without improvement before a GSF round stops."""
     gsf_learning_rate: float = 5e-5

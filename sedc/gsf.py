@@ -11,8 +11,8 @@ For each of R rounds:
 4. add the simulated (y, u), all of them or those the filter accepts, to the pool, holding a
    ``validation_fraction`` of them out (at least `MIN_VALIDATION`);
 5. fine-tune (Adam, ``gsf_learning_rate``, constant) while the validation loss decreases:
-   checks every ``gsf_eval_every`` steps, stop after ``gsf_patience`` checks without
-   improvement, keep the best weights.
+   checks every ``gsf_eval_every`` steps and after the last, stop after ``gsf_patience``
+   checks without improvement, keep the best weights.
 
 Batches: with ``gsf_new_fraction`` f = 0 they are drawn uniformly from the augmented pool
 (Algorithm 1); with f > 0 (the toolkit's) a share f_r = 1 − (1 − f)^r of round r's batch comes

@@ -89,8 +89,9 @@ def optimise(model: "SEDC", pick: Callable[[torch.Generator], tuple[torch.Tensor
              params: list[torch.nn.Parameter] | None = None) -> dict[str, Any]:
     """Adam on ``loss_a + loss_b`` for up to ``steps`` batches from ``pick(gen)``.
 
-    With ``val``: the validation loss (`validation_loss`) is checked before the first step and
-    every ``eval_every`` steps; the best state is kept and training stops after ``patience``
+    With ``val``: the validation loss (`validation_loss`) is checked before the first step,
+    every ``eval_every`` steps and after the last step (so ``steps`` below ``eval_every``
+    still gets one check); the best state is kept and training stops after ``patience``
     checks without improvement (early stopping). ``losses(y, u, k, noise)`` and ``params``
     replace the model's losses and parameters (a subclass trains an extra network on the same
     batches, as `sedc.DiffPhyCon` does its control prior). Returns ``steps`` (taken),
@@ -120,7 +121,7 @@ def optimise(model: "SEDC", pick: Callable[[torch.Generator], tuple[torch.Tensor
         done = step + 1
         if step % 50 == 0:
             bar.set_postfix(diff=f"{la.item():.3g}", inv=f"{lb.item():.3g}")
-        if val is not None and done % eval_every == 0:
+        if val is not None and (done % eval_every == 0 or done == steps):
             v = sum(validation_loss(model, val, vseed, losses))
             if v < best:
                 best, best_state, bad, best_step = v, model.snapshot(), 0, done

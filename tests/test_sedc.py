@@ -284,6 +284,26 @@ def test_gsf_adds_simulated_trajectories(lin, data) -> None:
         assert r["val_loss_after"] <= r["val_loss_before"] and r["best_step"] >= 0
 
 
+def test_a_gsf_round_shorter_than_its_check_interval_is_still_checked(lin, data, monkeypatch) -> None:
+    """``gsf_max_steps`` below ``gsf_eval_every``: the round's last step is validated, so its
+    fine-tuned weights can be kept. Without that check the best state stays the starting one
+    and every such round is discarded whatever it learned (a falling validation loss here)."""
+    import sedc.training as training
+
+    calls: list[int] = []
+
+    def falling(model, val, seed, losses=None):  # each check lower than the one before
+        calls.append(1)
+        return 1.0 / len(calls), 0.0
+
+    monkeypatch.setattr(training, "validation_loss", falling)
+    m = sedc.SEDC(lin, preset="smoke", seed=1, gsf_rounds=1, gsf_samples=10, gsf_max_steps=3, gsf_eval_every=100)
+    m.fit(data)
+    r = m.history["gsf"][0]
+    assert len(calls) == 2 and r["finetune_steps"] == 3 and r["best_step"] == 3, r
+    assert r["val_loss_after"] == 0.5 < r["val_loss_before"] == 1.0
+
+
 def test_adaptdiffuser_filter_keeps_best_half(lin, data) -> None:
     m = sedc.from_name("adaptdiffuser", lin, preset="smoke", gsf_samples=20)
     m.fit(data)
