@@ -910,16 +910,16 @@ def gsf_models(data: dict[str, Any]) -> list[tuple[str, list[dict[str, Any]]]]:
         return tuned or None
 
     for m, entry in ((data.get("summary") or {}).get("methods") or {}).items():
-        if rounds(entry):
-            found.append((None, m, rounds(entry)))
+        if g := rounds(entry):
+            found.append((None, m, g))
     for r, row in (data.get("rows") or {}).items():
         if not isinstance(row, dict):
             continue
-        if rounds(row):
-            found.append((None, r, rounds(row)))
+        if g := rounds(row):
+            found.append((None, r, g))
         for m, entry in (row.get("methods") or {}).items():
-            if rounds(entry):
-                found.append((r, m, rounds(entry)))
+            if g := rounds(entry):
+                found.append((r, m, g))
     groups: dict[tuple[str | None, str], tuple[list[str], list[dict[str, Any]]]] = {}
     for row, name, recs in found:
         key = (row, json.dumps(recs, sort_keys=True, default=str))
