@@ -102,7 +102,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     units = [u.name for u in rep.select_units(tuple(args.sections.split(",")))]
-    kw = dict(preset="smoke", n_tasks=args.tasks, sections=tuple(units), progress=None, threads=1)
+    kw = dict(preset="smoke", n_tasks=args.tasks, units=tuple(units), progress=None, threads=1)
     with tempfile.TemporaryDirectory() as tmp:
         a, b = Path(tmp) / "a", Path(tmp) / "b"
 

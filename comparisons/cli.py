@@ -303,8 +303,12 @@ def build_parser() -> argparse.ArgumentParser:
     _budget_arg(p)
 
     p = sub.add_parser("report", help="regenerate docs/results: every table beside the paper's numbers")
-    p.add_argument("--sections", default=",".join(SECTIONS),
-                   help=f"comma-separated subset of {', '.join(SECTIONS)}, or unit names such as main-kuramoto")
+    p.add_argument("--sections", default=None,
+                   help=f"comma-separated subset of {', '.join(SECTIONS)}, or unit names such as main-kuramoto "
+                        "(default: every section, or none beside --units)")
+    p.add_argument("--units", default="",
+                   help="comma-separated unit names, each that unit alone (--units jellyfish runs the jellyfish unit, "
+                        "--sections jellyfish its whole section)")
     p.add_argument("--resume", action="store_true",
                    help="keep the units already in --out that ran with the same settings and code version; run the rest")
     p.add_argument("--units-at-once", type=_positive_int, default=1,
@@ -529,14 +533,15 @@ def _dispatch(args: argparse.Namespace, argv: Sequence[str], executor: Executor)
         print(f"wrote {out / 'results.json'}")
         return 0
     if args.command == "report":
-        sections = tuple(x.strip() for x in args.sections.split(",") if x.strip())
+        sections = None if args.sections is None else tuple(x.strip() for x in args.sections.split(",") if x.strip())
+        units = tuple(x.strip() for x in args.units.split(",") if x.strip())
         _check_device(args, args.device)
         if args.device == "cuda" and executor.name == "local":
             registry.check_budget({"device": "cuda"}, args.preset)
         _ready(out, executor)
         where = {"executor": executor, "threads": executor.threads} if executor.name == "ray" else {
             "jobs": args.jobs, "threads": args.threads, "units_at_once": args.units_at_once}
-        page = report(out, preset=args.preset, seeds=seeds, n_tasks=args.tasks, sections=sections, progress=progress,
+        page = report(out, preset=args.preset, seeds=seeds, n_tasks=args.tasks, sections=sections, units=units, progress=progress,
                       resume=args.resume, device=args.device, **where)
         print(f"wrote {page}")
         return 0

@@ -158,6 +158,29 @@ def node_name() -> str:
     return host
 
 
+def machine_name() -> str:
+    """What this process computes on, as far as it can change a trained number: the CPU's
+    model (``/proc/cpuinfo``'s first ``model name``, else `platform.processor` or
+    `platform.machine`), the vector instructions PyTorch's kernels use
+    (`torch.backends.cpu.get_cpu_capability`, e.g. ``AVX2``) and PyTorch's version, e.g.
+    ``AMD EPYC, AVX2, torch 2.13.0+cpu``. BLAS and oneDNN pick their kernels by CPU, so a
+    training run on another CPU model can end at other weights from the same seeds."""
+    import platform
+
+    import torch
+
+    model = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    model = model or platform.processor() or platform.machine() or "unknown CPU"
+    return f"{model}, {torch.backends.cpu.get_cpu_capability()}, torch {torch.__version__}"
+
+
 def set_threads(threads: int) -> None:
     """``threads`` torch threads and as many BLAS threads (NumPy's and SciPy's OpenBLAS or MKL,
     through `threadpoolctl`) in this process. The BLAS pool falls into the trap of

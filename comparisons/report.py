@@ -61,7 +61,7 @@ from dynamics.metrics import evaluate
 
 from . import experiments, paper, readings, robustness
 from . import methods as registry
-from .executors import Executor, LocalExecutor, Task, describe_exception, node_name
+from .executors import Executor, LocalExecutor, Task, describe_exception, machine_name, node_name
 from .harness import compare, fmt, load_controls, markdown_table, write_json, write_text
 
 SECTIONS = ("main", "additions", "sweep", "ablate", "dmd-gamma", "dmd-order", "rank-deficient", "nonaffine", "noise", "linear-check",
@@ -733,15 +733,20 @@ SECTION_TITLES = {"main": "## Main comparison", "additions": "## SEDC as publish
                   "robustness": "## Robustness: process noise, parameter mismatch and an impulse in the plant"}
 
 
-def select_units(names: tuple[str, ...]) -> list[Unit]:
+def select_units(names: tuple[str, ...], units: tuple[str, ...] = ()) -> list[Unit]:
     """The units of ``names`` (section names such as ``main``, or unit names such as
-    ``main-kuramoto``), in report order; unknown names raise ValueError."""
+    ``main-kuramoto``; a name that is both, ``jellyfish``, is its whole section) and the units
+    named exactly in ``units`` (unit names only: ``("jellyfish",)`` is that one unit, not its
+    section), in report order; unknown names raise ValueError."""
     known = {u.name for u in UNITS} | set(SECTIONS)
     unknown = sorted(set(names) - known)
     if unknown:
         raise ValueError(f"unknown report section(s) {', '.join(unknown)}; expected some of {', '.join(SECTIONS)} "
                          f"or units {', '.join(u.name for u in UNITS)}")
-    return [u for u in UNITS if u.name in names or u.section in names]
+    unknown = sorted(set(units) - {u.name for u in UNITS})
+    if unknown:
+        raise ValueError(f"unknown report unit(s) {', '.join(unknown)}; expected some of {', '.join(u.name for u in UNITS)}")
+    return [u for u in UNITS if u.name in names or u.section in names or u.name in units]
 
 
 # ------------------------------------------------------------------------------- page
@@ -1037,7 +1042,7 @@ def _run_unit(unit: Unit, ctx: Context, settings: dict[str, Any], version: str) 
     data = unit.run(ctx)
     rec = {"unit": unit.name, "settings": settings, "code_version": version, "seconds": time.perf_counter() - start,
            "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "node": node_name(),
-           "data": data}
+           "machine": machine_name(), "data": data}
     path = ctx.out / "units" / f"{unit.name}.json"
     write_json(path, rec)
     return json.loads(path.read_text())  # the page renders what was stored, resumed or not
@@ -1048,7 +1053,7 @@ def _run_unit_worker(name: str, out: str, preset: str, seeds: list[int], n_tasks
     """`_run_unit` as a task of `report`'s executor (units are closures: the worker looks its
     unit up by name)."""
     ctx = Context(Path(out), preset, seeds, n_tasks, jobs, threads, stderr_progress if verbose else None, device)
-    return _run_unit(select_units((name,))[0], ctx, settings, version)
+    return _run_unit(select_units((), (name,))[0], ctx, settings, version)
 
 
 def _run_unit_shipped(name: str, preset: str, seeds: list[int], n_tasks: int, threads: int, settings: dict[str, Any],
@@ -1086,10 +1091,11 @@ class ReportIncomplete(RuntimeError):
 
 
 def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
-           sections: tuple[str, ...] = SECTIONS, progress: Callable[[str], None] | None = print, jobs: int = 1,
+           sections: tuple[str, ...] | None = None, progress: Callable[[str], None] | None = print, jobs: int = 1,
            threads: int = 1, resume: bool = False, units_at_once: int = 1, executor: Executor | None = None,
-           device: str | None = None) -> Path:
-    """Run the units of ``sections`` into ``out`` and write the page; returns its path.
+           device: str | None = None, units: tuple[str, ...] = ()) -> Path:
+    """Run the units of ``sections`` and ``units`` (`select_units`; ``sections=None`` is every
+    section, or none when ``units`` names some) into ``out`` and write the page; returns its path.
 
     Without ``resume`` the folder is emptied first (it must be empty or hold an earlier report:
     ``timings.json`` or ``units/``) and every unit runs. With ``resume`` a unit whose record
@@ -1115,7 +1121,7 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
     if executor is not None and units_at_once > 1:
         raise ValueError(f"units_at_once={units_at_once} beside an executor: the executor decides how many units run at once")
     out = Path(out)
-    units = select_units(tuple(sections))
+    selected = select_units(tuple(SECTIONS if sections is None and not units else sections or ()), tuple(units))
     if out.exists() and any(out.iterdir()) and not resume:
         if not ((out / "timings.json").exists() or (out / "units").is_dir()):
             raise ValueError(f"refusing to clear {out}: it is not empty and holds no earlier report (timings.json)")
@@ -1127,7 +1133,7 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
     records: dict[str, dict[str, Any]] = {}
     failed: dict[str, str] = {}
     pending: list[tuple[Unit, dict[str, Any]]] = []
-    for unit in units:
+    for unit in selected:
         settings = unit_settings(unit, ctx)
         rec = _load_record(out / "units" / f"{unit.name}.json", settings, version) if resume else None
         if rec is None:
@@ -1163,8 +1169,8 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
             path = out / "units" / f"{u.name}.json"
             if u.name not in records and u.name not in failed and path.exists():
                 records[u.name] = json.loads(path.read_text())
-        units = [u for u in UNITS if u.name in records or u.name in failed]
-    page = write_page(out, [u for u in units if u.name in records], records, preset, seeds, n_tasks, version, failed)
+        selected = [u for u in UNITS if u.name in records or u.name in failed]
+    page = write_page(out, [u for u in selected if u.name in records], records, preset, seeds, n_tasks, version, failed)
     if failed:
         raise ReportIncomplete(page, failed)
     return page
@@ -1197,7 +1203,7 @@ def write_page(out: Path, units: list[Unit], records: dict[str, dict[str, Any]],
         by_section[u.section] = by_section.get(u.section, 0.0) + records[u.name]["seconds"]
     seed_arg = ",".join(map(str, seeds))
     asked = [u for u in UNITS if u in units or u.name in failed]
-    sel = "" if len(asked) == len(UNITS) else " --sections " + ",".join(u.name for u in asked)
+    sel = "" if len(asked) == len(UNITS) else " --units " + ",".join(u.name for u in asked)
     finished = sorted(r["finished"] for r in records.values()) or ["(none)"]
     stale = [u.name for u in units if records[u.name]["code_version"] != version]
     header = [
@@ -1215,13 +1221,18 @@ def write_page(out: Path, units: list[Unit], records: dict[str, dict[str, Any]],
         *([f"Failed in this run, so not on the page: {'; '.join(f'{u}: {r}' for u, r in failed.items())}. The same "
            "command with `--resume` runs exactly these.", ""] if failed else []),
         *([f"**Stale units**: {', '.join(stale)} ran at an earlier code version (the table's last column) and have not "
-           f"been rerun at {version}; their figures are those of that code, not of the current one.", ""] if stale else []),
+           f"been rerun at {version}; their figures are those of that code, not of the current one. "
+           f"`python -m comparisons report --preset {preset} --seeds {seed_arg} --tasks {n_tasks} --resume --units "
+           f"{','.join(stale)}` reruns exactly them ({sum(records[u]['seconds'] for u in stale) / 60:.1f} min of their own when "
+           "they last ran).", ""] if stale else []),
         "Each unit's tasks, its diffusion methods' training budget (SEDCConfig fields replacing the preset's; "
-        "'preset' = none), minutes, finishing time, the node it ran on and its code version:", "",
-        "| unit | tasks | budget | minutes | finished | node | code version |", "|---|---|---|---|---|---|---|",
+        "'preset' = none), minutes, finishing time, the node it ran on, that node's CPU and PyTorch (`executors.machine_name`: "
+        "the same code and seeds can train to other weights on another CPU model; '—' where the record predates the field) "
+        "and its code version:", "",
+        "| unit | tasks | budget | minutes | finished | node | machine | code version |", "|---|---|---|---|---|---|---|---|",
         *(f"| {u.name} | {records[u.name]['settings']['n_tasks']} | {_budget_text(records[u.name]['settings'].get('budget'))} | "
           f"{records[u.name]['seconds'] / 60:.1f} | {records[u.name]['finished']} | {records[u.name].get('node', '—')} | "
-          f"{records[u.name]['code_version']} |" for u in units),
+          f"{records[u.name].get('machine', '—')} | {records[u.name]['code_version']} |" for u in units),
         "",
     ]
     mains = [u for u in units if u.section == "main"]

@@ -49,15 +49,42 @@ def _score_rows(markdown: str) -> dict[str, tuple[str, ...]]:
     return rows
 
 
+def _same_figure(a: str, b: str) -> bool:
+    """``a`` and ``b`` ("mean ± se" cells) are the same figure: equal text, or means within the
+    larger of the two standard errors, or both means at round-off (below 1e-20).
+
+    The README's table was written on one CPU. On another CPU model the BLAS and oneDNN
+    kernels differ in their last bits, and a training that is sensitive to them (on
+    rank_deficient at preset smoke, `sedc-paper`'s U-Net) ends at other weights from the
+    same seeds: 0.0661 ± 0.015 for 0.066 ± 0.015. A solver at round-off (`sedc-mpc`'s 1e-32)
+    differs in every digit."""
+    if a == b:
+        return True
+    (ma, sa), (mb, sb) = ([float(x) for x in c.split(" ± ")] for c in (a, b))
+    return abs(ma - mb) <= max(sa, sb) or max(abs(ma), abs(mb)) < 1e-20
+
+
+def test_same_figure_tolerates_a_standard_error_and_round_off_only() -> None:
+    assert _same_figure("0.066 ± 0.015", "0.066 ± 0.015") and _same_figure("0.066 ± 0.015", "0.0661 ± 0.015")
+    assert _same_figure("1.81e-32 ± 1.3e-32", "7.15e-32 ± 6.1e-32")
+    assert not _same_figure("0.066 ± 0.015", "0.0911 ± 0.015") and not _same_figure("2e-05 ± 1e-06", "2.5e-05 ± 2e-06")
+
+
 def test_compare_all_methods_rank_deficient(tmp_path) -> None:
     """The README's compare command: within 3 minutes, scores equal to a recomputation from
-    the saved controls, and the README's table is what the command writes."""
+    the saved controls, and the README's table is what the command writes (the same methods
+    and statuses; each figure the same, or within its standard error where another CPU's
+    kernels move a training: `_same_figure`)."""
     out = tmp_path / "rd"
     start = time.perf_counter()
     _run(["compare", "--system", "rank_deficient", "--methods", "all", "--preset", "smoke", "--out", str(out)])
     assert time.perf_counter() - start < 180
     readme = _score_rows(README.read_text().split("python -m comparisons compare --system rank_deficient", 1)[1])
-    assert readme and readme == _score_rows((out / "results.md").read_text())
+    written = _score_rows((out / "results.md").read_text())
+    assert readme and list(readme) == list(written)
+    for name, (loss, energy, status) in readme.items():
+        assert status == written[name][2], name
+        assert _same_figure(loss, written[name][0]) and _same_figure(energy, written[name][1]), (name, readme[name], written[name])
     summary = json.loads((out / "results.json").read_text())
     system = dynamics.make("rank_deficient")
     assert {"sedc", "pid", "min-energy", "oracle", "linear-mpc"} <= set(summary["methods"])
@@ -162,6 +189,9 @@ def test_report_sections_on_smoke(tmp_path) -> None:
     assert max(timings["units"].values()) - 2 <= timings["wall_clock_seconds"] <= timings["total_seconds"] + 2
     # --resume keeps finished units of the same settings and code, reruns the others
     record = json.loads((out / "units" / "rank-deficient.json").read_text())
+    from comparisons.executors import machine_name
+
+    assert record["machine"] == machine_name() and f"| {record['machine']} |" in page
     _run(["report", "--preset", "smoke", "--tasks", "2", "--sections", "rank-deficient,linear-check", "--out", str(out), "--resume"])
     assert json.loads((out / "units" / "rank-deficient.json").read_text()) == record
     assert (out / "README.md").read_text() == page
@@ -184,6 +214,7 @@ def test_report_sections_on_smoke(tmp_path) -> None:
     page2 = (out / "README.md").read_text()
     assert "**Stale units**: linear-check ran at an earlier code version" in page2 and f"not been rerun at {version}" in page2
     assert "| linear-check | 2 | preset |" in page2 and "| 000000000000 |" in page2
+    assert "report --preset smoke --seeds 0 --tasks 3 --resume --units linear-check` reruns exactly them (" in page2
     # regenerates from scratch; refuses to clear a folder that holds no earlier report
     _run(["report", "--preset", "smoke", "--tasks", "2", "--sections", "rank-deficient", "--out", str(out)])
     assert not (out / "linear-check").exists() and not (out / "units" / "linear-check.json").exists()
@@ -208,6 +239,34 @@ def test_report_units_and_code_version() -> None:
     assert len(v) == 12 and v == rep.code_version()
     with pytest.raises(ValueError, match="unknown report section"):
         rep.select_units(("mian",))
+    # a name that is both a section and a unit: --sections takes the section, --units the unit
+    assert [u.name for u in rep.select_units(("jellyfish",))] == ["jellyfish", "jellyfish-published"]
+    assert [u.name for u in rep.select_units((), ("jellyfish",))] == ["jellyfish"]
+    assert [u.name for u in rep.select_units(("main-kuramoto",), ("jellyfish", "sweep"))] == ["main-kuramoto", "sweep", "jellyfish"]
+    with pytest.raises(ValueError, match="unknown report unit.*main; expected"):
+        rep.select_units((), ("main",))
+
+
+def test_report_units_flag_runs_one_unit_and_the_page_names_it(tmp_path, monkeypatch) -> None:
+    """``--units`` runs exactly the named units; the page's command line names them with
+    ``--units`` (a section's name there would stand for the whole section)."""
+    from comparisons import report as rep
+
+    ran: list[str] = []
+
+    def fake_run(unit, ctx, settings, version):  # noqa: ANN001 - records what ran, in the record's layout
+        ran.append(unit.name)
+        return {"unit": unit.name, "settings": settings, "code_version": version, "seconds": 1.0,
+                "finished": "2026-01-01T00:00:00", "data": {}}
+
+    monkeypatch.setattr(rep, "_run_unit", fake_run)
+    monkeypatch.setattr(rep, "write_page", lambda out, units, records, *a, **k: (out / "README.md", units)[0])
+    assert cli.main(["report", "--preset", "smoke", "--units", "jellyfish", "--out", str(tmp_path / "r"), "--quiet"]) == 0
+    assert ran == ["jellyfish"]
+    assert cli.main(["report", "--preset", "smoke", "--units", "nowhere", "--out", str(tmp_path / "s"), "--quiet"]) == 2
+    monkeypatch.undo()
+    page = rep.write_page(tmp_path / "p", [], {}, "smoke", [0], 2, "v", {"jellyfish": "boom"}).read_text()
+    assert "report --preset smoke --seeds 0 --tasks 2 --units jellyfish`" in page and "jellyfish: boom" in page
 
 
 def test_report_settings_that_change_numbers_make_resume_rerun_a_unit(tmp_path, monkeypatch) -> None:

@@ -466,6 +466,16 @@ def restored_threads():
         torch.set_num_threads(before)
 
 
+def test_machine_name_names_the_cpu_its_vector_kernels_and_torch() -> None:
+    import torch
+
+    from comparisons.executors import machine_name
+
+    name = machine_name()
+    model, capability, version = name.rsplit(", ", 2)
+    assert model and capability == torch.backends.cpu.get_cpu_capability() and version == f"torch {torch.__version__}"
+
+
 def test_set_threads_limits_torch_and_numpys_blas_and_refuses_a_bad_count(restored_threads) -> None:
     """The thread policy reaches NumPy's BLAS pool too: left at one thread per CPU, a NumPy
     product above OpenBLAS's threshold waits for a thread that shares its core with a busy
