@@ -163,7 +163,7 @@ def machine_name() -> str:
     model (``/proc/cpuinfo``'s first ``model name``, else `platform.processor` or
     `platform.machine`), the vector instructions PyTorch's kernels use
     (`torch.backends.cpu.get_cpu_capability`, e.g. ``AVX2``) and PyTorch's version, e.g.
-    ``AMD EPYC, AVX2, torch 2.13.0+cpu``. BLAS and oneDNN pick their kernels by CPU, so a
+    ``AMD EPYC, AVX2, torch 2.13.0+cpu``. PyTorch and MKL pick their kernels by CPU, so a
     training run on another CPU model can end at other weights from the same seeds."""
     import platform
 

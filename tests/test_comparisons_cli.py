@@ -53,11 +53,10 @@ def _same_figure(a: str, b: str) -> bool:
     """``a`` and ``b`` ("mean ± se" cells) are the same figure: equal text, or means within the
     larger of the two standard errors, or both means at round-off (below 1e-20).
 
-    The README's table was written on one CPU. On another CPU model the BLAS and oneDNN
-    kernels differ in their last bits, and a training that is sensitive to them (on
-    rank_deficient at preset smoke, `sedc-paper`'s U-Net) ends at other weights from the
-    same seeds: 0.0661 ± 0.015 for 0.066 ± 0.015. A solver at round-off (`sedc-mpc`'s 1e-32)
-    differs in every digit."""
+    The README's table was written on one CPU. PyTorch and MKL pick their kernels by CPU, so
+    on another CPU model a training can end at other weights from the same seeds (on
+    rank_deficient at preset smoke, `sedc-paper`: 0.0661 ± 0.015 for 0.066 ± 0.015), and a
+    solver at round-off (`sedc-mpc`'s 1e-32) differs in every digit."""
     if a == b:
         return True
     (ma, sa), (mb, sb) = ([float(x) for x in c.split(" ± ")] for c in (a, b))
