@@ -1031,20 +1031,38 @@ def stderr_progress(msg: str) -> None:
 
 
 def _run_unit(unit: Unit, ctx: Context, settings: dict[str, Any], version: str) -> dict[str, Any]:
-    """Run ``unit`` from an empty folder ``ctx.out/<unit>`` (what an earlier run of it left
-    there, at other settings or code, is removed first), store its record in
-    ``ctx.out/units/`` and return it as stored."""
+    """Run ``unit`` from an empty folder ``ctx.out/<unit>``, store its record in
+    ``ctx.out/units/`` and return it as stored.
+
+    What an earlier run of the unit left in that folder (the saved controls its record on the
+    page describes) is moved aside to ``ctx.out/.<unit>.previous`` first and removed once the
+    new record is stored. If the run raises or is interrupted (Ctrl-C, SIGTERM), the earlier
+    folder is put back, so the page's folder and record still agree; if the process was
+    killed outright, the next run of the unit finds the aside folder and drops the partial one."""
     if ctx.progress:
         ctx.progress(f"[report] {unit.name}")
-    if (ctx.out / unit.name).is_dir():
-        shutil.rmtree(ctx.out / unit.name)
+    folder, aside = ctx.out / unit.name, ctx.out / f".{unit.name}.previous"
+    if aside.is_dir():  # an earlier try was killed outright: the aside folder is what the record describes
+        if folder.exists():
+            shutil.rmtree(folder)
+    elif folder.is_dir():
+        folder.rename(aside)
     start = time.perf_counter()
-    data = unit.run(ctx)
-    rec = {"unit": unit.name, "settings": settings, "code_version": version, "seconds": time.perf_counter() - start,
-           "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "node": node_name(),
-           "machine": machine_name(), "data": data}
-    path = ctx.out / "units" / f"{unit.name}.json"
-    write_json(path, rec)
+    try:
+        data = unit.run(ctx)
+        rec = {"unit": unit.name, "settings": settings, "code_version": version, "seconds": time.perf_counter() - start,
+               "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "node": node_name(),
+               "machine": machine_name(), "data": data}
+        path = ctx.out / "units" / f"{unit.name}.json"
+        write_json(path, rec)
+    except BaseException:
+        if aside.is_dir():
+            if folder.exists():
+                shutil.rmtree(folder)
+            aside.rename(folder)
+        raise
+    if aside.is_dir():
+        shutil.rmtree(aside)
     return json.loads(path.read_text())  # the page renders what was stored, resumed or not
 
 

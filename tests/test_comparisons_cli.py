@@ -246,6 +246,39 @@ def test_report_units_and_code_version() -> None:
         rep.select_units((), ("main",))
 
 
+def test_a_unit_that_fails_or_is_interrupted_leaves_the_earlier_runs_folder(tmp_path) -> None:
+    """`report._run_unit` moves the earlier run's folder aside and puts it back when the run
+    raises (here KeyboardInterrupt, as Ctrl-C), so the folder still matches the unit's record;
+    a finished run replaces it, and a try killed outright (the aside folder left over) is
+    dropped in favour of the aside folder by the next run."""
+    from comparisons import report as rep
+
+    out = tmp_path / "r"
+    (out / "units").mkdir(parents=True)
+    (out / "u").mkdir()
+    (out / "u" / "old.txt").write_text("old")
+
+    def run(ctx, fail):  # noqa: ANN001 - writes into the unit's folder, then fails or returns
+        (ctx.out / "u").mkdir(exist_ok=True)
+        (ctx.out / "u" / "new.txt").write_text("new")
+        if fail:
+            raise KeyboardInterrupt
+        return {"x": 1}
+
+    ctx = rep.Context(out, "smoke", [0], 2, 1, 1, None, None)
+    failing = rep.Unit("u", "main", lambda c: run(c, True), lambda d: "")
+    with pytest.raises(KeyboardInterrupt):
+        rep._run_unit(failing, ctx, {}, "v")
+    assert sorted(p.name for p in (out / "u").iterdir()) == ["old.txt"] and not (out / ".u.previous").exists()
+    assert not (out / "units" / "u.json").exists()
+    (out / ".u.previous").mkdir()  # as a try killed outright leaves it: aside folder and a partial one
+    (out / ".u.previous" / "old.txt").write_text("old")
+    (out / "u" / "partial.txt").write_text("partial")
+    rec = rep._run_unit(rep.Unit("u", "main", lambda c: run(c, False), lambda d: ""), ctx, {}, "v")
+    assert rec["data"] == {"x": 1} and sorted(p.name for p in (out / "u").iterdir()) == ["new.txt"]
+    assert not (out / ".u.previous").exists()
+
+
 def test_report_units_flag_runs_one_unit_and_the_page_names_it(tmp_path, monkeypatch) -> None:
     """``--units`` runs exactly the named units; the page's command line names them with
     ``--units`` (a section's name there would stand for the whole section)."""
