@@ -19,7 +19,10 @@ when it finished, the settings (preset, seeds, tasks) and `code_version`, a hash
 source file that can change a number. ``--resume`` keeps a unit whose record matches the
 current settings and code and runs the rest, so a long report can be produced in several
 sittings without mixing code versions; without it the folder is emptied and everything
-runs. The page's time is the sum of the units' own seconds.
+runs. The page's time is the sum of the units' own seconds. A unit that was interrupted
+(Ctrl-C, SIGTERM, a kill) keeps its partial run beside the page's folder, and ``--resume``
+continues it where the settings, code version and machine are the same: the methods it
+finished are not trained again (`_run_unit`).
 
 **Where.** Units run in this process, side by side in local processes (``--units-at-once``),
 or as tasks on an executor (``--executor ray``; `report`): the numbers are the same. Each
@@ -48,7 +51,7 @@ import shutil
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -201,8 +204,10 @@ def code_text(source: str) -> str:
 @dataclass(frozen=True)
 class Context:
     """What every unit runs with: ``out`` the report folder, the preset, seeds and default
-    task count, worker processes ``jobs`` of ``threads`` torch threads, a progress sink, and
-    the diffusion methods' torch ``device`` (None: the preset's, the CPU)."""
+    task count, worker processes ``jobs`` of ``threads`` torch threads, a progress sink, the
+    diffusion methods' torch ``device`` (None: the preset's, the CPU), and ``resume``: continue
+    the unit's interrupted run in its folder, keeping the methods it finished (`_run_unit`
+    sets it; a `Unit` that is not ``resumable`` ignores it)."""
 
     out: Path
     preset: str
@@ -212,6 +217,7 @@ class Context:
     threads: int
     progress: Callable[[str], None] | None
     device: str | None = None
+    resume: bool = False
 
     def tasks(self, unit: str) -> int:
         """Tasks of ``unit``: the budget's (`TASKS`) if it names one below ``n_tasks``, else ``n_tasks``."""
@@ -232,8 +238,9 @@ class Context:
         return f"--preset {self.preset} --seeds {','.join(map(str, self.seeds))} --tasks {self.tasks(unit)}{self.budget_flags(unit)}"
 
     def kw(self, unit: str) -> dict[str, Any]:
+        """The keywords of an experiment grid (`experiments.run_grid`) for ``unit``."""
         return dict(preset=self.preset, seeds=self.seeds, n_tasks=self.tasks(unit), progress=self.progress,
-                    jobs=self.jobs, threads=self.threads, budget=self.budget(unit))
+                    jobs=self.jobs, threads=self.threads, budget=self.budget(unit), resume=self.resume)
 
 
 @dataclass(frozen=True)
@@ -241,13 +248,17 @@ class Unit:
     """One resumable piece of the report: ``run(ctx) -> data`` (JSON-able), ``render(data) ->``
     markdown; ``section`` is the `SECTIONS` name it belongs to. ``findings(data, folder) ->``
     markdown computes further figures from what the run left in ``folder`` (its saved
-    controls: per-task scores, medians), or from the system itself (a zero-control reference)."""
+    controls: per-task scores, medians), or from the system itself (a zero-control reference).
+    ``resumable``: ``run`` honours ``ctx.resume`` (its comparisons keep the (seed, method)
+    results an interrupted run of it left, `harness.RunStore`); the linear check and the
+    robustness study do not, and always start afresh."""
 
     name: str
     section: str
     run: Callable[[Context], dict[str, Any]]
     render: Callable[[dict[str, Any]], str]
     findings: Callable[[dict[str, Any], Path], str] | None = None
+    resumable: bool = True
 
 
 def _ratio(ours: float | None, theirs: float | None) -> str:
@@ -382,7 +393,8 @@ def _main_unit(name: str) -> Unit:
         y0, yf = system.tasks(n, seed=ctx.seeds[0])
         size = experiments.default_train_size(system, ctx.preset)
         comp = compare(system, methods, size, y0, yf, seeds=ctx.seeds, preset=ctx.preset, out=ctx.out / unit,
-                       progress=ctx.progress, jobs=ctx.jobs, threads=ctx.threads, budget=ctx.budget(unit))
+                       progress=ctx.progress, jobs=ctx.jobs, threads=ctx.threads, budget=ctx.budget(unit),
+                       resume=ctx.resume)
         cmd = (f"python -m comparisons compare --system {name} --methods {','.join(methods)} "
                f"{ctx.common(unit)} --train-size {size}")
         return {"system": name, "command": cmd, "summary": comp.summary}
@@ -518,7 +530,7 @@ def _robustness_unit(name: str) -> Unit:
     def render(table: dict[str, Any]) -> str:
         return robustness.markdown(table) + f"\n![target loss against perturbation size]({unit}/robustness.png)\n"
 
-    return Unit(unit, "robustness", run, render, robustness.findings)
+    return Unit(unit, "robustness", run, render, robustness.findings, resumable=False)
 
 
 def _sweep_run(ctx: Context) -> dict[str, Any]:
@@ -561,7 +573,8 @@ def _dsd_unit(section: str, name: str) -> Unit:
         size = experiments.default_train_size(system, ctx.preset)
         y0, yf = system.tasks(ctx.tasks(section), seed=ctx.seeds[0])
         comp = compare(system, methods, size, y0, yf, seeds=ctx.seeds, preset=ctx.preset, out=ctx.out / section,
-                       progress=ctx.progress, jobs=ctx.jobs, threads=ctx.threads, budget=ctx.budget(section))
+                       progress=ctx.progress, jobs=ctx.jobs, threads=ctx.threads, budget=ctx.budget(section),
+                       resume=ctx.resume)
         cmd = f"python -m comparisons compare --system {name} --methods {','.join(methods)} {ctx.common(section)} --train-size {size}"
         return {"system": name, "command": cmd, "summary": comp.summary}
 
@@ -723,7 +736,7 @@ UNITS: tuple[Unit, ...] = (
     _dsd_unit("rank-deficient", "rank_deficient"),
     _dsd_unit("nonaffine", "nonaffine_mimo"),
     *(_noise_unit(n) for n in NOISE_SYSTEMS),
-    Unit("linear-check", "linear-check", _linear_run, _linear_render),
+    Unit("linear-check", "linear-check", _linear_run, _linear_render, resumable=False),
     *(_robustness_unit(n) for n in ROBUSTNESS_SYSTEMS),
     Unit("jellyfish", "jellyfish", _jellyfish_run, _jellyfish_render, _jellyfish_findings),
     Unit("jellyfish-published", "jellyfish", _jellyfish_published_run, _jellyfish_render, _jellyfish_findings),
@@ -1030,37 +1043,101 @@ def stderr_progress(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+#: The file in a unit's folder while the unit runs: what started the run (`_started`), when
+#: (``since``, seconds since the epoch) and the seconds of the earlier tries it continues
+#: (``earlier_seconds``). A finished run removes it; an interrupted one keeps it in its
+#: partial folder (`_run_unit`).
+STARTED = ".unit-started.json"
+
+
+def _started(unit: Unit, settings: dict[str, Any], version: str) -> dict[str, Any]:
+    """What a partial run of ``unit`` must have been started with to be continued: the unit,
+    its settings, `code_version` and the machine (`executors.machine_name`: training differs
+    by CPU model)."""
+    return {"unit": unit.name, "settings": settings, "code_version": version, "machine": machine_name()}
+
+
+def _read_started(folder: Path) -> dict[str, Any] | None:
+    try:
+        info = json.loads((folder / STARTED).read_text())
+    except (OSError, ValueError):
+        return None
+    return info if isinstance(info, dict) else None
+
+
+def _stop_partial(folder: Path, partial: Path, started: dict[str, Any], resumable: bool) -> None:
+    """Move the interrupted run in ``folder`` to ``partial`` (replacing an older one), its try's
+    seconds added to its ``earlier_seconds``, when ``resumable`` and it was started with
+    ``started``; otherwise remove it. Its try ended at its newest file's time."""
+    if partial.exists():
+        shutil.rmtree(partial)
+    info = _read_started(folder)
+    if not resumable or info is None or {k: info.get(k) for k in started} != started:
+        shutil.rmtree(folder)
+        return
+    last = max((f.stat().st_mtime for f in folder.rglob("*") if f.is_file() and f.name != STARTED),
+               default=float(info["since"]))
+    info["earlier_seconds"] = float(info.get("earlier_seconds", 0.0)) + max(0.0, last - float(info["since"]))
+    write_json(folder / STARTED, info)
+    folder.rename(partial)
+
+
 def _run_unit(unit: Unit, ctx: Context, settings: dict[str, Any], version: str) -> dict[str, Any]:
-    """Run ``unit`` from an empty folder ``ctx.out/<unit>``, store its record in
-    ``ctx.out/units/`` and return it as stored.
+    """Run ``unit`` in ``ctx.out/<unit>``, store its record in ``ctx.out/units/`` and return it
+    as stored.
 
     What an earlier run of the unit left in that folder (the saved controls its record on the
     page describes) is moved aside to ``ctx.out/.<unit>.previous`` first and removed once the
     new record is stored. If the run raises or is interrupted (Ctrl-C, SIGTERM), the earlier
-    folder is put back, so the page's folder and record still agree; if the process was
-    killed outright, the next run of the unit finds the aside folder and drops the partial one."""
+    folder is put back, so the page's folder and record still agree, and the interrupted run
+    is kept in ``ctx.out/.<unit>.partial``. If the process was killed outright, the next run
+    of the unit finds the partial run by its `STARTED` file, keeps it the same way and uses
+    the aside folder as the earlier run.
+
+    A `Unit.resumable` unit continues a partial run started with the same `_started` (unit,
+    settings, `code_version`, machine): the (seed, method) results it finished are kept and
+    only the rest run (``ctx.resume``). Any other partial run is dropped and the unit starts
+    afresh. The record's ``seconds`` are this try's; a continued run's record adds
+    ``earlier_seconds``, those of the tries before it."""
     if ctx.progress:
         ctx.progress(f"[report] {unit.name}")
-    folder, aside = ctx.out / unit.name, ctx.out / f".{unit.name}.previous"
-    if aside.is_dir():  # an earlier try was killed outright: the aside folder is what the record describes
+    folder, aside, partial = ctx.out / unit.name, ctx.out / f".{unit.name}.previous", ctx.out / f".{unit.name}.partial"
+    started = _started(unit, settings, version)
+    if (folder / STARTED).exists():  # an earlier try was killed outright: the folder holds its partial run
+        _stop_partial(folder, partial, started, unit.resumable)
+    if aside.is_dir():  # ... and the aside folder is what the record describes
         if folder.exists():
             shutil.rmtree(folder)
     elif folder.is_dir():
         folder.rename(aside)
+    earlier, resume = 0.0, False
+    if partial.is_dir():
+        info = _read_started(partial)
+        if unit.resumable and info is not None and {k: info.get(k) for k in started} == started:
+            partial.rename(folder)
+            earlier, resume = float(info.get("earlier_seconds", 0.0)), True
+            if ctx.progress:
+                ctx.progress(f"[report] {unit.name}: continuing the interrupted run of {earlier / 60:.1f} min")
+        else:
+            shutil.rmtree(partial)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_json(folder / STARTED, {**started, "since": time.time(), "earlier_seconds": earlier})
     start = time.perf_counter()
     try:
-        data = unit.run(ctx)
+        data = unit.run(replace(ctx, resume=resume))
         rec = {"unit": unit.name, "settings": settings, "code_version": version, "seconds": time.perf_counter() - start,
+               **({"earlier_seconds": earlier} if resume else {}),
                "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "node": node_name(),
                "machine": machine_name(), "data": data}
         path = ctx.out / "units" / f"{unit.name}.json"
         write_json(path, rec)
     except BaseException:
+        if folder.exists():
+            _stop_partial(folder, partial, started, unit.resumable)
         if aside.is_dir():
-            if folder.exists():
-                shutil.rmtree(folder)
             aside.rename(folder)
         raise
+    (folder / STARTED).unlink(missing_ok=True)
     if aside.is_dir():
         shutil.rmtree(aside)
     return json.loads(path.read_text())  # the page renders what was stored, resumed or not

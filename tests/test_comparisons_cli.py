@@ -248,9 +248,10 @@ def test_report_units_and_code_version() -> None:
 
 def test_a_unit_that_fails_or_is_interrupted_leaves_the_earlier_runs_folder(tmp_path) -> None:
     """`report._run_unit` moves the earlier run's folder aside and puts it back when the run
-    raises (here KeyboardInterrupt, as Ctrl-C), so the folder still matches the unit's record;
-    a finished run replaces it, and a try killed outright (the aside folder left over) is
-    dropped in favour of the aside folder by the next run."""
+    raises (here KeyboardInterrupt, as Ctrl-C), so the folder still matches the unit's record,
+    and keeps the interrupted run as ``.<unit>.partial``; a try killed outright (the aside
+    folder left over, the partial run marked by its `STARTED` file) is found by the next run,
+    which continues the partial run when it is resumable and drops it when not."""
     from comparisons import report as rep
 
     out = tmp_path / "r"
@@ -263,7 +264,7 @@ def test_a_unit_that_fails_or_is_interrupted_leaves_the_earlier_runs_folder(tmp_
         (ctx.out / "u" / "new.txt").write_text("new")
         if fail:
             raise KeyboardInterrupt
-        return {"x": 1}
+        return {"x": 1, "resume": ctx.resume}
 
     ctx = rep.Context(out, "smoke", [0], 2, 1, 1, None, None)
     failing = rep.Unit("u", "main", lambda c: run(c, True), lambda d: "")
@@ -271,12 +272,71 @@ def test_a_unit_that_fails_or_is_interrupted_leaves_the_earlier_runs_folder(tmp_
         rep._run_unit(failing, ctx, {}, "v")
     assert sorted(p.name for p in (out / "u").iterdir()) == ["old.txt"] and not (out / ".u.previous").exists()
     assert not (out / "units" / "u.json").exists()
-    (out / ".u.previous").mkdir()  # as a try killed outright leaves it: aside folder and a partial one
-    (out / ".u.previous" / "old.txt").write_text("old")
-    (out / "u" / "partial.txt").write_text("partial")
+    assert sorted(p.name for p in (out / ".u.partial").iterdir()) == [rep.STARTED, "new.txt"]
+
+    def killed(version):  # noqa: ANN001 - the folders a try of ``version`` leaves when killed outright
+        (out / "u").rename(out / ".u.previous")
+        (out / "u").mkdir()
+        (out / "u" / "partial.txt").write_text("partial")
+        (out / "u" / rep.STARTED).write_text(json.dumps({**rep._started(failing, {}, version), "since": time.time() - 60}))
+
+    killed("v")
     rec = rep._run_unit(rep.Unit("u", "main", lambda c: run(c, False), lambda d: ""), ctx, {}, "v")
-    assert rec["data"] == {"x": 1} and sorted(p.name for p in (out / "u").iterdir()) == ["new.txt"]
-    assert not (out / ".u.previous").exists()
+    assert rec["data"] == {"x": 1, "resume": True} and rec["earlier_seconds"] >= 59
+    assert sorted(p.name for p in (out / "u").iterdir()) == ["new.txt", "partial.txt"]
+    assert not (out / ".u.previous").exists() and not (out / ".u.partial").exists()
+    killed("v")  # a unit that cannot continue a partial run starts afresh
+    rec = rep._run_unit(rep.Unit("u", "main", lambda c: run(c, False), lambda d: "", resumable=False), ctx, {}, "v")
+    assert rec["data"] == {"x": 1, "resume": False} and "earlier_seconds" not in rec
+    assert sorted(p.name for p in (out / "u").iterdir()) == ["new.txt"]
+    killed("an older code version")  # started by other code: dropped
+    rec = rep._run_unit(rep.Unit("u", "main", lambda c: run(c, False), lambda d: ""), ctx, {}, "v")
+    assert rec["data"] == {"x": 1, "resume": False}
+    assert sorted(p.name for p in (out / "u").iterdir()) == ["new.txt"] and not (out / ".u.partial").exists()
+
+
+def test_an_interrupted_unit_continues_from_its_finished_methods(tmp_path) -> None:
+    """A unit's comparison interrupted as its second method starts: the next `_run_unit` of the
+    same settings and code keeps the first method's result (not run again) and gives the
+    record a fresh run gives; one of another code version runs both methods."""
+    from comparisons import report as rep
+    from comparisons.harness import compare
+
+    system = dynamics.make("oscillator")
+    y0, yf = system.tasks(3, seed=0)
+
+    def unit(log, stop_at=None):  # noqa: ANN001 - a unit comparing pid and min-energy, logging progress
+        def progress(msg):  # noqa: ANN001
+            log.append(msg)
+            if stop_at and msg.endswith(f"{stop_at} ..."):
+                raise KeyboardInterrupt
+
+        def run(ctx):  # noqa: ANN001
+            comp = compare(system, ["pid", "min-energy"], 40, y0, yf, preset="smoke", out=ctx.out / "u", progress=progress,
+                           plots=False, resume=ctx.resume)
+            return {k: v for k, v in comp.summary["methods"].items()}
+        return rep.Unit("u", "main", run, lambda d: "")
+
+    ctx = rep.Context(tmp_path / "r", "smoke", [0], 3, 1, 1, None, None)
+    (ctx.out / "units").mkdir(parents=True)
+    first: list[str] = []
+    with pytest.raises(KeyboardInterrupt):
+        rep._run_unit(unit(first, "min-energy"), ctx, {"s": 1}, "v")
+    assert any(m.endswith("pid ...") for m in first) and not (ctx.out / "u").exists()
+    second: list[str] = []
+    rec = rep._run_unit(unit(second), ctx, {"s": 1}, "v")
+    assert any("pid: kept from the earlier run" in m for m in second), second
+    assert not any(m.endswith("pid ...") for m in second) and any(m.endswith("min-energy ...") for m in second)
+    assert "earlier_seconds" in rec and not (ctx.out / "u" / rep.STARTED).exists()
+    fresh_ctx = rep.Context(tmp_path / "f", "smoke", [0], 3, 1, 1, None, None)
+    fresh = rep._run_unit(unit([]), fresh_ctx, {"s": 1}, "v")
+    strip = lambda d: {m: {k: v for k, v in r.items() if "seconds" not in k} for m, r in d.items()}  # noqa: E731
+    assert strip(rec["data"]) == strip(fresh["data"])
+    with pytest.raises(KeyboardInterrupt):
+        rep._run_unit(unit([], "min-energy"), ctx, {"s": 1}, "v")
+    third: list[str] = []
+    rep._run_unit(unit(third), ctx, {"s": 1}, "w")
+    assert any(m.endswith("pid ...") for m in third), third
 
 
 def test_report_units_flag_runs_one_unit_and_the_page_names_it(tmp_path, monkeypatch) -> None:
