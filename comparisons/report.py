@@ -664,17 +664,28 @@ def _jellyfish_render(table: dict[str, Any]) -> str:
     return "\n".join(lines) + figure
 
 
+def same_tasks(a: np.ndarray, b: np.ndarray, rtol: float = 1e-10) -> bool:
+    """Whether two arrays of task states (B, N) hold the same tasks: equal shapes and
+    ``max |a − b| ≤ rtol · max |a|``. Simulated tasks (the jellyfish's) made from the same seed
+    on two CPU models differ by the solver's round-off (about 1e-14 of the states' scale),
+    which this tolerates; another seed or task count differs at the states' own scale."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    return a.shape == b.shape and bool(np.max(np.abs(a - b), initial=0.0) <= rtol * np.max(np.abs(a), initial=0.0))
+
+
 def _jellyfish_findings(table: dict[str, Any], folder: Path) -> str:
     """Zero control; SEDC against each peer per task (paired, two standard errors) in each row;
     each method's 20 % ÷ 100 % target loss beside the paper's; the reference tasks. For the
-    published forms' unit, SEDC is the ``jellyfish`` unit's (the same tasks)."""
+    published forms' unit, SEDC is the ``jellyfish`` unit's, where both units' targets are the
+    same tasks (`same_tasks`: the jellyfish's tasks are simulated, and two CPU models round the
+    solver's last bits differently)."""
     rows = table["rows"]
     if not rows:
         return ""
     scores = {label: _scores(folder / label, list(row["methods"])) for label, row in rows.items()}
     if "sedc" not in scores.get("100%", {"sedc": None}):
         theirs = _scores(folder.parent / "jellyfish" / "100%", ["sedc"]).get("sedc")
-        if theirs is not None and all(np.array_equal(theirs["yf"], v["yf"]) for v in scores["100%"].values()):
+        if theirs is not None and all(same_tasks(theirs["yf"], v["yf"]) for v in scores["100%"].values()):
             scores["100%"] = {"sedc": theirs, **scores["100%"]}
     first = next(iter(scores.values()), {})
     text = ""

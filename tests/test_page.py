@@ -134,3 +134,34 @@ def test_the_summarys_energy_ratios_are_the_records_to_three_figures() -> None:
             assert float(ratio) == pytest.approx(want, rel=5e-3), (name, m, ratio, want)
             checked += 1
     assert checked >= 8
+
+
+def test_same_tasks_tolerates_another_cpus_round_off_only() -> None:
+    """`report.same_tasks`: states equal up to 1e-14 of their scale (the jellyfish's tasks
+    simulated on another CPU model) are the same tasks; another seed's, a shifted task or
+    another count are not."""
+    from comparisons import report
+
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(20, 300)) * 4.0
+    assert report.same_tasks(a, a) and report.same_tasks(a, a + 4e-14 * rng.normal(size=a.shape))
+    assert not report.same_tasks(a, rng.normal(size=a.shape) * 4.0)
+    b = a.copy()
+    b[3, 7] += 1e-6
+    assert not report.same_tasks(a, b) and not report.same_tasks(a, a[:10])
+
+
+def test_the_published_jellyfish_forms_are_paired_with_sedc_on_the_page() -> None:
+    """The page's ``jellyfish-published`` unit ran on the ``jellyfish`` unit's tasks, so its
+    findings set SEDC (that unit's) against each published form per task, and each verdict is
+    the paired test's on the saved per-task scores."""
+    from comparisons import report
+
+    rec = json.loads((PAGE / "units" / "jellyfish-published.json").read_text())
+    text = report._jellyfish_findings(rec["data"], PAGE / "jellyfish-published")
+    ours = load_controls(PAGE / "jellyfish" / "100%" / "controls" / "sedc.npz")["target_loss"]
+    for m in rec["data"]["rows"]["100%"]["methods"]:
+        if m.startswith("sedc"):
+            continue
+        word, mean, se = report.paired_verdict(ours, load_controls(PAGE / "jellyfish-published" / "100%" / "controls" / f"{m}.npz")["target_loss"])
+        assert f"| 100% | sedc | {m} | {word} | {mean:.3g} ± {se:.2g} |" in text, m
