@@ -1068,12 +1068,14 @@ def _started(unit: Unit, settings: dict[str, Any], version: str) -> dict[str, An
     return {"unit": unit.name, "settings": settings, "code_version": version, "machine": machine_name()}
 
 
-def _read_started(folder: Path) -> dict[str, Any] | None:
+def _continuable(folder: Path, started: dict[str, Any]) -> dict[str, Any] | None:
+    """The `STARTED` file of the interrupted run in ``folder`` when that run was started with
+    ``started`` (`_started`), else None (no such file, or another unit, settings, code or machine)."""
     try:
         info = json.loads((folder / STARTED).read_text())
     except (OSError, ValueError):
         return None
-    return info if isinstance(info, dict) else None
+    return info if isinstance(info, dict) and {k: info.get(k) for k in started} == started else None
 
 
 def _stop_partial(folder: Path, partial: Path, started: dict[str, Any], resumable: bool) -> None:
@@ -1082,8 +1084,8 @@ def _stop_partial(folder: Path, partial: Path, started: dict[str, Any], resumabl
     ``started``; otherwise remove it. Its try ended at its newest file's time."""
     if partial.exists():
         shutil.rmtree(partial)
-    info = _read_started(folder)
-    if not resumable or info is None or {k: info.get(k) for k in started} != started:
+    info = _continuable(folder, started) if resumable else None
+    if info is None:
         shutil.rmtree(folder)
         return
     last = max((f.stat().st_mtime for f in folder.rglob("*") if f.is_file() and f.name != STARTED),
@@ -1123,8 +1125,8 @@ def _run_unit(unit: Unit, ctx: Context, settings: dict[str, Any], version: str) 
         folder.rename(aside)
     earlier, resume = 0.0, False
     if partial.is_dir():
-        info = _read_started(partial)
-        if unit.resumable and info is not None and {k: info.get(k) for k in started} == started:
+        info = _continuable(partial, started) if unit.resumable else None
+        if info is not None:
             partial.rename(folder)
             earlier, resume = float(info.get("earlier_seconds", 0.0)), True
             if ctx.progress:
@@ -1139,7 +1141,7 @@ def _run_unit(unit: Unit, ctx: Context, settings: dict[str, Any], version: str) 
         rec = {"unit": unit.name, "settings": settings, "code_version": version, "seconds": time.perf_counter() - start,
                **({"earlier_seconds": earlier} if resume else {}),
                "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "node": node_name(),
-               "machine": machine_name(), "data": data}
+               "machine": started["machine"], "data": data}
         path = ctx.out / "units" / f"{unit.name}.json"
         write_json(path, rec)
     except BaseException:
