@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
+from collections.abc import Iterator
 from typing import Any
 
 import casadi as ca
@@ -115,6 +119,48 @@ def advance(plant: Plant, y: np.ndarray, u: np.ndarray, t: int, rows: np.ndarray
         y_next = np.asarray(plant.step(y, u, t, rows))
     alive &= np.all(np.isfinite(y_next), axis=1) & (np.abs(y_next).max(axis=1) < 1e12)
     return np.where(alive[:, None], y_next, y), alive
+
+
+@contextlib.contextmanager
+def interrupts_kept() -> Iterator[None]:
+    """Run a native solver call so that Ctrl-C (SIGINT) and SIGTERM still stop the program.
+
+    IPOPT (through CasADi) runs Python's signal handler inside the solve, catches the
+    `KeyboardInterrupt` it raises and returns an unconverged point with the status
+    ``NonIpopt_Exception_Thrown``; the caller would take that point for a plan. Inside this
+    block each Python-level handler of SIGINT and SIGTERM is wrapped: the wrapper calls the
+    handler as before (its exception still stops the solver at once) and keeps the exception;
+    when the block ends, the kept exception (the very object, e.g. the command line's
+    ``Terminated``) is raised again, so the interrupt reaches the caller exactly once. A handler
+    that returns without raising behaves as before. Outside the main thread (where Python runs
+    no signal handler) the block changes nothing. Solvers that install a C-level handler of
+    their own (OSQP) never call Python's and need their status checked instead
+    (`linear_mpc._solve`)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    kept: list[BaseException] = []
+    previous: dict[int, Any] = {}
+
+    def wrapper(signum: int, frame: Any) -> None:
+        try:
+            previous[signum](signum, frame)
+        except BaseException as exc:
+            kept.append(exc)
+            raise
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        handler = signal.getsignal(sig)
+        if callable(handler):
+            previous[sig] = handler
+            signal.signal(sig, wrapper)
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if kept:
+        raise kept[0]
 
 
 class Linearizer:

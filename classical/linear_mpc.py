@@ -164,9 +164,23 @@ class LinearMPC:
 
 
 def _solve(prob: cp.Problem, opts: dict[str, Any]) -> str:
-    """Solve ``prob``; a solver error is a status, not an exception."""
+    """Solve ``prob``; a solver error is a status, not an exception, except an interrupt.
+
+    OSQP catches Ctrl-C (SIGINT) with a C-level handler of its own and stops with the status
+    ``interrupted``, which cvxpy reports as a `cvxpy.error.SolverError`; that one is raised as
+    `KeyboardInterrupt`, so that Ctrl-C stops the program instead of becoming a fallback plan."""
     try:
         prob.solve(**opts)
     except cp.error.SolverError as exc:
+        if _interrupted(prob):
+            raise KeyboardInterrupt("OSQP was interrupted (SIGINT)") from None
         return f"solver_error: {exc}"
     return str(prob.status)
+
+
+def _interrupted(prob: cp.Problem) -> bool:
+    """Whether OSQP's last solve of ``prob`` ended on an interrupt (cvxpy keeps OSQP's result
+    in the problem's solver cache, status ``interrupted``)."""
+    cached = getattr(prob, "_solver_cache", {}).get(cp.OSQP)
+    info = getattr(cached[2], "info", None) if isinstance(cached, tuple) and len(cached) >= 3 else None
+    return "interrupt" in str(getattr(info, "status", "")).lower()

@@ -10,7 +10,7 @@ import numpy as np
 
 from dynamics import ControlSystem, Plan, Plant, Trajectories, as_plant, energy, target_loss
 
-from ._common import check_preset, check_seed, check_system, prepare_controls, prepare_path, prepare_tasks
+from ._common import check_preset, check_seed, check_system, interrupts_kept, prepare_controls, prepare_path, prepare_tasks
 
 #: IPOPT iteration cap per solve for each preset: SX models (ODE cards), MX models (burgers).
 MAX_ITER = {"smoke": 30, "cpu": 300, "paper": 3000}
@@ -162,7 +162,8 @@ class NonlinearMPC:
         return self
 
     def _solve(self, x0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, dict[str, Any], float]:
-        sol = self._solver(x0=x0, p=p, lbg=0.0, ubg=0.0)
+        with interrupts_kept():  # IPOPT swallows Ctrl-C: raise it here instead of returning its point
+            sol = self._solver(x0=x0, p=p, lbg=0.0, ubg=0.0)
         stats = self._solver.stats()
         return np.asarray(sol["x"]).ravel(), stats, float(sol["f"])
 

@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import threading
+import time
+
+import casadi as ca
 import numpy as np
 import pytest
 
 import classical
 import dynamics
 from classical import DataDrivenMinimumEnergy, LearnedMPC, LinearMPC, MinimumEnergy, NonlinearMPC, PID
+from classical._common import interrupts_kept
 
 
 def _random_system(seed: int, n: int = 3, m: int = 2, dt: float = 0.1, horizon: int = 20) -> dynamics.LinearSystem:
@@ -331,3 +338,134 @@ def test_python_control_models_get_the_fix(ctrl, kind: str) -> None:
     system = dynamics.LinearSystem.from_statespace(model, dt=0.1, horizon=20)
     y0, yf = system.tasks(2, seed=0)
     assert ctrl(system).fit(system.dataset(8, seed=0, cache=False)).plan(y0, yf).u.shape == (2, 20, system.control_dim)
+
+
+# ---------------------------------------------------------------------------- interrupts
+class _InterruptAt(ca.Callback):
+    """IPOPT iteration callback that sends this process SIGINT at iteration ``at``: Python runs
+    the handler inside the callback, the way CasADi's own interrupt check does mid-solve."""
+
+    def __init__(self, nlp: dict, at: int = 2) -> None:
+        ca.Callback.__init__(self)
+        self.sizes = {"x": nlp["x"].numel(), "lam_x": nlp["x"].numel(), "g": nlp["g"].numel(),
+                      "lam_g": nlp["g"].numel(), "p": nlp["p"].numel(), "lam_p": nlp["p"].numel(), "f": 1}
+        self.at, self.calls = at, 0
+        self.construct("interrupt_at", {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "ret"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self.sizes[ca.nlpsol_out(i)], 1)
+
+    def eval(self, arg: list) -> list:
+        self.calls += 1
+        if self.calls == self.at:
+            os.kill(os.getpid(), signal.SIGINT)
+        return [0]
+
+
+def _nlpsol_interrupted(monkeypatch: pytest.MonkeyPatch) -> list:
+    """Make every `casadi.nlpsol` built from here on send SIGINT at its second iteration."""
+    built, nlpsol = [], ca.nlpsol
+
+    def patched(name: str, plugin: str, nlp: dict, opts: dict) -> ca.Function:
+        built.append(_InterruptAt(nlp))
+        return nlpsol(name, plugin, nlp, {**opts, "iteration_callback": built[-1]})
+
+    monkeypatch.setattr(ca, "nlpsol", patched)
+    return built
+
+
+def test_ipopt_swallows_interrupts_without_the_guard(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The premise of `interrupts_kept`: IPOPT (through CasADi) catches the KeyboardInterrupt and
+    returns an unconverged point as if the solve had ended."""
+    built = _nlpsol_interrupted(monkeypatch)
+    x = ca.MX.sym("x", 3)
+    p = ca.MX.sym("p", 1)
+    solver = ca.nlpsol("s", "ipopt", {"x": x, "p": p, "f": ca.sumsqr(x - p) ** 2, "g": x[0] + x[1]},
+                       {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-14}})
+    solver(x0=np.full(3, 5.0), p=1.0, lbg=0.0, ubg=0.0)  # no KeyboardInterrupt escapes
+    assert built[0].calls >= 2 and not solver.stats()["success"]
+
+
+@pytest.mark.parametrize("mode", ["open-loop", "receding"])
+def test_nonlinear_mpc_interrupt_stops_the_plan(monkeypatch: pytest.MonkeyPatch, mode: str) -> None:
+    """Ctrl-C during an IPOPT solve raises KeyboardInterrupt from `plan` (not a plan of the
+    unconverged point), and the signal handlers are the ones from before the solve."""
+    built = _nlpsol_interrupted(monkeypatch)
+    system = dynamics.make("pendulum")
+    y0, yf = system.tasks(2, seed=0)
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    with pytest.raises(KeyboardInterrupt):
+        NonlinearMPC(system, mode=mode, preset="cpu").plan(y0, yf)
+    assert built and built[0].calls == 2  # stopped at the interrupt, in the first solve
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+
+
+def test_interrupts_kept_raises_the_handlers_own_exception() -> None:
+    """The exception the handler raised (e.g. the command line's ``Terminated``) is the one that
+    leaves the block, once; a handler that returns keeps the solve going as before."""
+
+    class Stop(KeyboardInterrupt):
+        pass
+
+    calls: list[int] = []
+
+    def raising(signum: int, frame: object) -> None:
+        calls.append(signum)
+        raise Stop("stop")
+
+    def quiet(signum: int, frame: object) -> None:
+        calls.append(signum)
+
+    previous = signal.signal(signal.SIGINT, raising)
+    try:
+        with pytest.raises(Stop, match="stop"):
+            with interrupts_kept():
+                try:
+                    os.kill(os.getpid(), signal.SIGINT)
+                    time.sleep(0.5)  # the handler runs here
+                except Stop:
+                    pass  # a solver that swallows the interrupt
+        assert calls == [signal.SIGINT]
+        signal.signal(signal.SIGINT, quiet)
+        with interrupts_kept():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.5)
+        assert calls == [signal.SIGINT] * 2 and signal.getsignal(signal.SIGINT) is quiet
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_linear_mpc_interrupt_stops_the_plan(monkeypatch: pytest.MonkeyPatch) -> None:
+    """OSQP catches SIGINT itself and stops with status ``interrupted`` (cvxpy: a SolverError);
+    `LinearMPC` raises KeyboardInterrupt instead of planning a fallback. The solve is made
+    endless (tolerance 1e-300) and SIGINT sent 0.3 s into it."""
+    osqp = pytest.importorskip("osqp")
+    solve, timers = osqp.OSQP.solve, []
+
+    def endless(self: object, *args: object, **kwargs: object) -> object:
+        self.update_settings(eps_abs=1e-300, eps_rel=0.0, max_iter=10**9)
+        timers.append(threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)))
+        timers[-1].start()
+        try:
+            return solve(self, *args, **kwargs)
+        finally:
+            timers[-1].cancel()
+
+    monkeypatch.setattr(osqp.OSQP, "solve", endless)
+    system = dynamics.make("oscillator")
+    y0, yf = system.tasks(1, seed=0)
+    with pytest.raises(KeyboardInterrupt, match="OSQP was interrupted"):
+        LinearMPC(system).plan(y0, yf)
+    assert len(timers) == 1
