@@ -6,6 +6,7 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Iterator
 
 import casadi as ca
 import numpy as np
@@ -374,6 +375,16 @@ class _InterruptAt(ca.Callback):
         return [0]
 
 
+@pytest.fixture
+def default_sigint() -> Iterator[None]:
+    """Python's own SIGINT handler during the test, also where the tests run with SIGINT
+    ignored (in the background of a shell, which Python then leaves ignored); the earlier
+    handler is put back after it."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
 def _nlpsol_interrupted(monkeypatch: pytest.MonkeyPatch) -> list:
     """Make every `casadi.nlpsol` built from here on send SIGINT at its second iteration."""
     built, nlpsol = [], ca.nlpsol
@@ -386,7 +397,7 @@ def _nlpsol_interrupted(monkeypatch: pytest.MonkeyPatch) -> list:
     return built
 
 
-def test_ipopt_swallows_interrupts_without_the_guard(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_ipopt_swallows_interrupts_without_the_guard(monkeypatch: pytest.MonkeyPatch, default_sigint: None) -> None:
     """The premise of `interrupts_kept`: IPOPT (through CasADi) catches the KeyboardInterrupt and
     returns an unconverged point as if the solve had ended."""
     built = _nlpsol_interrupted(monkeypatch)
@@ -399,7 +410,7 @@ def test_ipopt_swallows_interrupts_without_the_guard(monkeypatch: pytest.MonkeyP
 
 
 @pytest.mark.parametrize("mode", ["open-loop", "receding"])
-def test_nonlinear_mpc_interrupt_stops_the_plan(monkeypatch: pytest.MonkeyPatch, mode: str) -> None:
+def test_nonlinear_mpc_interrupt_stops_the_plan(monkeypatch: pytest.MonkeyPatch, default_sigint: None, mode: str) -> None:
     """Ctrl-C during an IPOPT solve raises KeyboardInterrupt from `plan` (not a plan of the
     unconverged point), and the signal handlers are the ones from before the solve."""
     built = _nlpsol_interrupted(monkeypatch)
