@@ -44,6 +44,8 @@ GSF_VALIDATIONS = ("mixed", "latest")
 #: autoregressive MLP on the residual, `sedc.inverse`), 'field-conv' (a convolution over the grid
 #: of a 1-D field system) and 'auto' ('field-conv' for a field system, else 'features').
 INVERSE_MODELS = ("auto", "ar-mlp", "features", "field-conv", "frame-conv")
+#: Activations of the 'features' inverse model (`SEDCConfig.inverse_activation`).
+INVERSE_ACTIVATIONS = ("relu", "silu")
 #: Guidance forms: 'paper' shifts the posterior mean, μ ← μ − λ Σ_k ∇_{x^k} J(f_φ(x̂0(x^k)))
 #: (the seed paper's guided mean); 'x0-fista' takes accelerated gradient steps on the clean
 #: estimate x̂0 before the posterior (`sedc.guidance.AcceleratedDescent`).
@@ -91,6 +93,8 @@ class SEDCConfig:
     """Hidden width of the MLP inverse models ('ar-mlp', 'features')."""
     inverse_layers: int = 3
     """Hidden layers of the MLP inverse models' trunk."""
+    inverse_activation: str = "silu"
+    """Activation of the toolkit's 'features' inverse model: 'silu' (x·sigmoid(x), whose units cannot die) or 'relu' (`sedc.InverseDynamics`; README: with ReLU the last trunk layer died in the joint training on kuramoto). The paper's 'ar-mlp' is ReLU."""
     inverse_steps: int = 4000
     """Extra steps of the inverse model alone after the joint training (the toolkit's; the paper trains it jointly only, 0)."""
     inverse_batch: int = 2048
@@ -207,7 +211,7 @@ class SEDCConfig:
             raise ValueError(f"sampling_steps must be 0 (all) or lie in [2, diffusion_steps = {self.diffusion_steps}]; "
                              f"got {self.sampling_steps!r}")
         check_execution(self.execution)
-        for name, allowed in (("inverse_model", INVERSE_MODELS), ("guidance", GUIDANCES), ("lr_schedule", LR_SCHEDULES),
+        for name, allowed in (("inverse_model", INVERSE_MODELS), ("inverse_activation", INVERSE_ACTIVATIONS), ("guidance", GUIDANCES), ("lr_schedule", LR_SCHEDULES),
                               ("guidance_final_method", FINAL_METHODS),
                               ("gsf_validation", GSF_VALIDATIONS), ("gsf_filter", GSF_FILTERS)):
             if getattr(self, name) not in allowed:

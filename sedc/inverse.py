@@ -30,9 +30,10 @@ only with ``closed_form=True``), where
   is the least-squares inverse (and for rank-deficient inputs the conditional-mean split of
   the data, u1 ≈ u2); it is what makes the model accurate with little data (the README
   quotes the control errors with and without it);
-* ``h = MLP(x)`` is a ReLU trunk and ``w`` a linear head, initialised at zero, which learn
+* ``h = MLP(x)`` is a trunk of ``activation`` (`SEDCConfig.inverse_activation`: ReLU, or SiLU
+  ``x σ(x)``, whose units cannot die) and ``w`` a linear head, initialised at zero, which learn
   the residual of ``L x``;
-* ``g`` is a masked (MADE-style) ReLU layer pair, its output layer initialised at zero, whose
+* ``g`` is a masked (MADE-style) layer pair of the same activation, its output layer initialised at zero, whose
   output m only sees ``u_j`` with ``j < m``. Training uses the true earlier components
   (teacher forcing); inference fills the components in order ``m = 0..M−1``, so u2 can
   complete whatever u1 left.
@@ -98,6 +99,10 @@ class MaskedLinear(nn.Linear):
         return F.linear(x, self.weight * self.mask, self.bias)
 
 
+#: Activations of `InverseDynamics` (`SEDCConfig.inverse_activation`).
+ACTIVATIONS = {"relu": F.relu, "silu": F.silu}
+
+
 class InverseDynamics(nn.Module):
     """``f_φ``: standardized features ``(…, F)`` and controls ``(…, M)`` -> standardized controls.
 
@@ -108,16 +113,23 @@ class InverseDynamics(nn.Module):
     control_dim : int
         ``M``.
     hidden, layers : int
-        Width and depth of the ReLU trunk.
+        Width and depth of the trunk.
     closed_form : bool
         With the linear part ``L x`` fitted by `fit_linear` (the toolkit's ``"features"``
         model); False is the plain autoregressive MLP (the paper's ``"ar-mlp"``).
+    activation : str
+        ``"relu"`` (``max(0, x)``, the paper's) or ``"silu"`` (``x σ(x)``) in the trunk and
+        the autoregressive layer pair. A ReLU unit whose input is negative on every training
+        transition has no gradient and stays dead; SiLU has a gradient everywhere.
     """
 
     def __init__(self, feature_dim: int, control_dim: int, hidden: int = 256, layers: int = 3,
-                 closed_form: bool = True) -> None:
+                 closed_form: bool = True, activation: str = "relu") -> None:
         super().__init__()
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {', '.join(ACTIVATIONS)}; got {activation!r}")
         self.M = control_dim
+        self.act = ACTIVATIONS[activation]
         self.linear: nn.Linear | None = None
         if closed_form:
             self.linear = nn.Linear(feature_dim, control_dim)
@@ -127,7 +139,7 @@ class InverseDynamics(nn.Module):
         mods: list[nn.Module] = []
         c = feature_dim
         for _ in range(layers):
-            mods += [nn.Linear(c, hidden), nn.ReLU()]
+            mods += [nn.Linear(c, hidden), nn.ReLU() if activation == "relu" else nn.SiLU()]
             c = hidden
         self.trunk = nn.Sequential(*mods)
         self.head = nn.Linear(hidden, control_dim)
@@ -205,7 +217,7 @@ class InverseDynamics(nn.Module):
     def _out(self, x: torch.Tensor, h: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         out = self._base(x, h)
         if self.ar1 is not None:
-            out = out + self.ar2(F.relu(self.ar1(torch.cat([h, u], dim=-1))))
+            out = out + self.ar2(self.act(self.ar1(torch.cat([h, u], dim=-1))))
         return out
 
     def teacher_forced(self, feats: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
@@ -229,7 +241,7 @@ class InverseDynamics(nn.Module):
         W2 = self.ar2.weight * self.ar2.mask
         cols = []
         for m in range(self.M):
-            u_m = base[..., m] + F.relu(pre) @ W2[m] + self.ar2.bias[m]
+            u_m = base[..., m] + self.act(pre) @ W2[m] + self.ar2.bias[m]
             cols.append(u_m)
             if m + 1 < self.M:
                 pre = pre + u_m[..., None] * W_u[:, m]

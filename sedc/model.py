@@ -119,7 +119,8 @@ class SEDC:
                 inverse = FrameInverseDynamics(system.frames, N, M, cfg.inverse_field_width, cfg.inverse_hidden)
             elif self.inverse_kind == "features":
                 self.feature_shape = (feature_dim(N, system.angular),)
-                inverse = InverseDynamics(self.feature_shape[0], M, cfg.inverse_hidden, cfg.inverse_layers, closed_form=True)
+                inverse = InverseDynamics(self.feature_shape[0], M, cfg.inverse_hidden, cfg.inverse_layers, closed_form=True,
+                                          activation=cfg.inverse_activation)
             else:  # the paper's autoregressive MLP on (y_t, y_{t+1})
                 self.feature_shape = (2 * N,)
                 inverse = InverseDynamics(2 * N, M, cfg.inverse_hidden, cfg.inverse_layers, closed_form=False)

@@ -95,9 +95,10 @@ def test_dmd_width_bounds_o2_for_large_state() -> None:
     assert sedc.dmd_width(18, 18, requested="N") == 7 and sedc.dmd_width(128, 128, requested="N", o2_budget=8192) == 8
 
 
-def test_inverse_model_is_autoregressive() -> None:
+@pytest.mark.parametrize("activation", ["relu", "silu"])
+def test_inverse_model_is_autoregressive(activation: str) -> None:
     torch.manual_seed(0)
-    inv = sedc.InverseDynamics(feature_dim=5, control_dim=4, hidden=16, layers=2)
+    inv = sedc.InverseDynamics(feature_dim=5, control_dim=4, hidden=16, layers=2, activation=activation)
     with torch.no_grad():  # the residual layers start at zero; give them weights to test the masks
         for p in (inv.head.weight, inv.ar2.weight, inv.ar2.bias):
             p.normal_()
@@ -112,6 +113,22 @@ def test_inverse_model_is_autoregressive() -> None:
     # inference fills components in order: equals teacher forcing on its own output
     u_inf = inv(f)
     torch.testing.assert_close(inv.teacher_forced(f, u_inf), u_inf)
+
+
+def test_inverse_model_silu_units_cannot_die() -> None:
+    """A trunk layer whose every unit is negative on every input: under ReLU no gradient reaches
+    it (its units stay dead, and the network is its linear part for good); under SiLU one does."""
+    f, u = torch.randn(64, 5, generator=torch.Generator().manual_seed(1)), torch.zeros(64, 2)
+    for activation, dead in (("relu", True), ("silu", False)):
+        torch.manual_seed(0)
+        inv = sedc.InverseDynamics(feature_dim=5, control_dim=2, hidden=8, layers=2, activation=activation)
+        with torch.no_grad():
+            inv.trunk[2].bias.fill_(-5.0)
+            inv.head.weight.normal_()
+        ((inv.teacher_forced(f, u) - 1.0) ** 2).mean().backward()
+        assert bool(inv.trunk[2].weight.grad.abs().sum() == 0) is dead, activation
+    with pytest.raises(ValueError, match="activation must be one of relu, silu"):
+        sedc.InverseDynamics(feature_dim=5, control_dim=2, activation="tanh")
 
 
 def test_field_inverse_model_is_translation_equivariant() -> None:
@@ -144,6 +161,9 @@ def test_inverse_model_follows_the_config_and_the_system() -> None:
         sedc.SEDC(pendulum, preset="smoke", inverse_model="field-conv")
     with pytest.raises(ValueError, match="inverse_model must be one of"):
         sedc.SEDC(pendulum, preset="smoke", inverse_model="cnn")
+    with pytest.raises(ValueError, match="inverse_activation must be one of"):
+        sedc.SEDC(pendulum, preset="smoke", inverse_activation="tanh")
+    assert isinstance(sedc.SEDC(pendulum, preset="smoke", inverse_activation="silu").inverse.trunk[1], torch.nn.SiLU)
     with pytest.raises(ValueError, match="gsf_validation must be one of"):
         sedc.SEDC(pendulum, preset="smoke", gsf_validation="all")
     with pytest.raises(ValueError, match="guidance_final_method must be one of"):
