@@ -756,3 +756,20 @@ def test_additions_from_the_published_method_to_sedc(tmp_path) -> None:
     md = (out / "results.md").read_text()
     assert "| row | method | target loss | energy | energy / J* |" in md and "J*: the true-model optimum" in md
     _check_png(out / "additions.png")
+
+
+def test_page_time_counts_the_earlier_tries_a_resumed_unit_continued(tmp_path) -> None:
+    """A unit resumed from an interrupted try kept that try's finished methods, so its time on
+    the page (units table, header, stale sum, ``timings.json``) is ``seconds + earlier_seconds``."""
+    from comparisons import report as rep
+
+    unit = rep.Unit("u", "extra", lambda c: {}, lambda d: "table of u")
+    rec = {"unit": "u", "settings": {"n_tasks": 2}, "code_version": "old", "seconds": 120.0,
+           "earlier_seconds": 60.0, "finished": "2026-01-01T00:10:00+00:00", "data": {}}
+    assert rep.unit_seconds(rec) == 180.0 and rep.unit_seconds({"seconds": 5.0}) == 5.0
+    page = rep.write_page(tmp_path / "p", [unit], {"u": rec}, "smoke", [0], 2, "v").read_text()
+    assert "| u | 2 | preset | 3.0 (2.0 + 1.0 earlier) |" in page
+    assert "The units took 3.0 min" in page and "(3.0 min of their own when they last ran)" in page
+    assert "during 2.0 min of wall clock" in page  # the last try's interval: the earlier one's is not recorded
+    timings = json.loads((tmp_path / "p" / "timings.json").read_text())
+    assert timings["total_seconds"] == 180.0 and timings["units"] == {"u": 180.0}
