@@ -13,6 +13,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")  # subprocesses (CLI and example t
 # Ray clusters the tests start (and those of their subprocesses) listen on the loopback
 # address only, not on the machine's network address (read when Ray is first imported).
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+# Their workers at the tests' own priority, not Ray's niceness 15: beside other work at the
+# default niceness the Ray tests would get only the CPU time it leaves (README, Priority).
+os.environ.setdefault("RAY_worker_niceness", "0")
 
 
 @pytest.fixture(autouse=True, scope="session")

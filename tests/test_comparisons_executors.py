@@ -61,6 +61,19 @@ def make(system, preset, seed):
     return Flaky(system)
 
 
+def held_unit(name, *args):
+    """comparisons.report's task for the report unit ``name``, held at its start until
+    HERE/release-<name> exists (at most 300 s); HERE/held-<name>-<pid> says that this worker
+    process waits, so that a test can kill it there, not race the unit to its end."""
+    (HERE / f"held-{name}-{os.getpid()}").write_text("")
+    deadline = time.time() + 300
+    while not (HERE / f"release-{name}").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    from comparisons import report
+
+    return report._run_unit_shipped(name, *args)
+
+
 def touch_later(path, seconds):
     Path(path + ".started").write_text("started")
     time.sleep(seconds)
@@ -285,37 +298,47 @@ def test_a_dead_worker_is_retried_then_a_failed_status_and_resume_reruns_it(clus
     assert again.summary["methods"]["pid"] == first.summary["methods"]["pid"]
 
 
-def _kill_while_running(title: str, stop: threading.Event, killed: list[int], times: int) -> None:
-    """Kill (SIGKILL) the Ray worker process that runs the task ``title`` (its process title
-    ``ray::<title>``) each time one appears, at most ``times`` times, until ``stop``."""
+def _kill_held(here: Path, unit: str, stop: threading.Event, killed: list[int], times: int) -> None:
+    """Kill (SIGKILL) each worker process that holds the report unit ``unit`` at its start
+    (`held_unit`'s marker ``held-<unit>-<pid>`` in ``here``), ``times`` times, then release the
+    unit (``release-<unit>``: its next try runs through); also released on ``stop``."""
     while not stop.is_set() and len(killed) < times:
-        for pid in _titled(f"ray::{title}"):
-            try:
-                os.kill(pid, signal.SIGKILL)
+        for marker in sorted(here.glob(f"held-{unit}-*")):
+            pid = int(marker.name.rsplit("-", 1)[1])
+            if pid not in killed and len(killed) < times:
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except OSError:
+                    pass
                 killed.append(pid)
-            except OSError:
-                pass
         time.sleep(0.05)
+    (here / f"release-{unit}").write_text("")
 
 
-def test_report_unit_whose_worker_is_killed_is_retried_or_failed_and_resume_runs_it(cluster, tmp_path) -> None:
+def test_report_unit_whose_worker_is_killed_is_retried_or_failed_and_resume_runs_it(cluster, plugin, tmp_path,
+                                                                                    monkeypatch) -> None:
     """Two report units on Ray with one retry: linear-check's worker is killed once (its retry
     finishes the unit), rank-deficient's on both tries (the unit fails: the page holds the
-    other and names it, `ReportIncomplete` says so). ``resume`` then runs exactly that unit."""
+    other and names it, `ReportIncomplete` says so). ``resume`` then runs exactly that unit.
+    Each try waits at its start (`held_unit`) until its kill, so no load can let a try finish
+    first."""
     units = ("rank-deficient", "linear-check")
+    monkeypatch.setattr(rep, "_run_unit_shipped", plugin.held_unit)
+    env = {"env_vars": {"PYTHONPATH": str(plugin.HERE)}}
     stop, killed = threading.Event(), {u: [] for u in units}
-    killers = [threading.Thread(target=_kill_while_running, args=(f"report {u}", stop, killed[u], n), daemon=True)
+    killers = [threading.Thread(target=_kill_held, args=(plugin.HERE, u, stop, killed[u], n), daemon=True)
                for u, n in zip(units, (2, 1))]
     for k in killers:
         k.start()
     try:
-        with _on_ray(cluster) as ex, pytest.raises(rep.ReportIncomplete) as info:
+        with _on_ray(cluster, runtime_env=env) as ex, pytest.raises(rep.ReportIncomplete) as info:
             rep.report(tmp_path / "r", preset="smoke", n_tasks=2, sections=units, progress=None, executor=ex)
     finally:
         stop.set()
         for k in killers:
             k.join()
     assert len(killed["rank-deficient"]) == 2 and len(killed["linear-check"]) == 1
+    assert len(list(plugin.HERE.glob("held-linear-check-*"))) == 2  # killed once, then its retry ran
     assert list(info.value.failed) == ["rank-deficient"]
     assert info.value.failed["rank-deficient"].startswith("worker died (tried 2 times)")
     page = (tmp_path / "r" / "README.md").read_text()
@@ -323,7 +346,7 @@ def test_report_unit_whose_worker_is_killed_is_retried_or_failed_and_resume_runs
     assert not (tmp_path / "r" / "units" / "rank-deficient.json").exists()
     kept = (tmp_path / "r" / "units" / "linear-check.json").read_text()
     lines: list[str] = []
-    with _on_ray(cluster) as ex:
+    with _on_ray(cluster, runtime_env=env) as ex:
         rep.report(tmp_path / "r", preset="smoke", n_tasks=2, sections=units, progress=lines.append, executor=ex, resume=True)
     assert any(line.startswith("[report] linear-check: kept") for line in lines)
     assert [line for line in lines if line.startswith("[ray] ")][-1].startswith("[ray] 1/1 finished: report rank-deficient")
