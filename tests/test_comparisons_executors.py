@@ -308,7 +308,7 @@ def _kill_held(here: Path, unit: str, stop: threading.Event, killed: list[int], 
             if pid not in killed and len(killed) < times:
                 try:
                     os.kill(pid, signal.SIGKILL)
-                except OSError:
+                except ProcessLookupError:  # a held worker leaves only at its 300 s deadline; gone is as good as killed
                     pass
                 killed.append(pid)
         time.sleep(0.05)
