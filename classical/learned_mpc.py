@@ -42,6 +42,8 @@ class ResidualModel(nn.Module):
             self.register_buffer(name, torch.zeros(size) if name.endswith("mu") else torch.ones(size))
 
     def forward(self, y: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """``ŷ_{t+1} = y + μ_Δ + σ_Δ ⊙ MLP(φ(y), (u - μ_u)/σ_u)`` (the class's equation): the next
+        states (B, N) from states ``y`` (B, N) and controls ``u`` (B, M), in the system's units."""
         feats = [((y - self.y_mu) / self.y_sd)[:, self.linear_idx]]
         if self.angular:
             a = y[:, self.angular]

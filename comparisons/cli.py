@@ -214,6 +214,8 @@ def _system_args(p: argparse.ArgumentParser, default: str | None) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``sedc`` argument parser: one subcommand per experiment (``compare``, ``report``, …), each
+    with the shared system, budget and executor options."""
     parser = argparse.ArgumentParser(prog="sedc", description="SEDC beside PID, MPC and minimum-energy control on shared physics systems.")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -362,6 +364,10 @@ def _tasks(system: dynamics.ControlSystem, args: argparse.Namespace, seed: int) 
 
 
 def cmd_compare(args: argparse.Namespace, argv: Sequence[str], executor: Executor) -> int:
+    """``sedc compare``: train every method of ``args.methods`` on one dataset per seed, plan the same
+    tasks with each, re-simulate the applied controls in the true system, print the table and
+    write it with the controls to ``args.out`` (``results.json``, ``results.md``, ``controls/``).
+    Returns 0; a method that fails is a row with its status, not an error."""
     system = dynamics.make(args.system, **dict(args.param))
     seeds = _seeds(args)
     if args.train_size is not None:

@@ -303,6 +303,8 @@ class LocalExecutor(Executor):
         self.inline = self.jobs == 1
 
     def run(self, tasks: Sequence[Task], progress: Callable[[str], None] | None = None) -> Iterator[Outcome]:
+        """Run ``tasks`` (inline, or on the worker pool as the class docstring says) and yield each
+        `Outcome` as it finishes; ``progress`` receives one line per finished task."""
         tasks = list(tasks)
         if not tasks:
             return
@@ -502,6 +504,10 @@ class RayExecutor(Executor):
         return max(0, min([outstanding, *slots]))
 
     def run(self, tasks: Sequence[Task], progress: Callable[[str], None] | None = None) -> Iterator[Outcome]:
+        """Submit ``tasks`` as Ray tasks (each distinct argument put once into the object store; the
+        cluster's CPUs and ``cpus_per_task`` decide how many run at once) and yield each `Outcome`
+        as it finishes; a task whose worker dies is retried up to ``max_retries`` times, then
+        reported failed. Leaving the iteration early cancels what has not finished."""
         tasks = list(tasks)
         if not tasks:
             return

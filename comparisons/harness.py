@@ -66,6 +66,7 @@ class MethodResult:
 
     @property
     def ok(self) -> bool:
+        """Whether the method ran (``status == "ok"``); a failed method carries no scores."""
         return self.status == "ok"
 
 

@@ -63,6 +63,7 @@ class Facts:
 
     @staticmethod
     def wrap(value: Any) -> Any:
+        """``value`` as a `Facts` when it is a dict or list, else as it is (a leaf)."""
         return Facts(value) if isinstance(value, (dict, list)) else value
 
     def __getattr__(self, name: str) -> Any:

@@ -50,6 +50,8 @@ class Burgers(ControlSystem):
         self.params = {"nu": self.nu, "nx": self.nx, "dt": self.dt, "horizon": self.horizon, "substeps": self.substeps}
 
     def rhs(self, y: Any, u: Any, ns: Any) -> Any:
+        """``f(y, u) = -(y_{i+1}² - y_{i-1}²)/(4 dx) + ν (y_{i+1} - 2 y_i + y_{i-1})/dx² + u_i`` with zero
+        ghost values: (B, nx) from ``y`` (B, nx) and ``u`` (B, nx) (namespace ``ns``)."""
         zero = y[:, 0:1] * 0.0
         left = ns.cat([zero, y[:, :-1]])  # y_{i-1}, with y_0 = 0
         right = ns.cat([y[:, 1:], zero])  # y_{i+1}, with y_{nx+1} = 0

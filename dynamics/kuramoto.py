@@ -39,6 +39,8 @@ class Kuramoto(ControlSystem):
         self.params = {"n": self.n, "gamma": self.gamma, "omega": self.omega, "dt": self.dt, "horizon": self.horizon}
 
     def rhs(self, y: Any, u: Any, ns: Any) -> Any:
+        """``f_i(θ, u) = ω + γ [sin(θ_{i-1} - θ_i) + sin(θ_{i+1} - θ_i)] + u_i`` (indices mod n), in rad/s:
+        (B, n) from ``θ`` (B, n) and ``u`` (B, n) (namespace ``ns``)."""
         # d_i = sin(θ_{i+1} - θ_i); then sin(θ_{i-1} - θ_i) = -d_{i-1}: one sine per oscillator
         n = self.n
         d = ns.sin(ns.cat([y[:, 1:n], y[:, 0:1]]) - y)

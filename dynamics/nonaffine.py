@@ -27,6 +27,7 @@ class NonaffineMIMO(ControlSystem):
         self.params = {"dt": self.dt, "horizon": self.horizon}
 
     def rhs(self, y: Any, u: Any, ns: Any) -> Any:
+        """``f(x, u) = (-x1 + x2, sin x1 - 0.5 x2 + u1² - u2²)``: (B, 2) from ``x`` (B, 2), ``u`` (B, 2)."""
         x1, x2 = y[:, 0:1], y[:, 1:2]
         return ns.cat([-x1 + x2, ns.sin(x1) - 0.5 * x2 + u[:, 0:1] ** 2 - u[:, 1:2] ** 2])
 

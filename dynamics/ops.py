@@ -88,6 +88,8 @@ class TorchOps:
 
     @staticmethod
     def const(value: np.ndarray, like: Any) -> Any:
+        """``value`` (an array) as a tensor of ``like``'s dtype and device (a read-only array is copied
+        first, as torch cannot wrap one)."""
         value = np.asarray(value)
         if not value.flags.writeable:
             value = value.copy()

@@ -48,6 +48,7 @@ class PolynomialOscillator(ControlSystem):
         self.params = {"c": self.c, "dt": self.dt, "horizon": self.horizon}
 
     def rhs(self, y: Any, u: Any, ns: Any) -> Any:
+        """``f(x, u) = (x2, -x1 - 0.5 x2 + c x1^p + u)``: (B, 2) from ``x`` (B, 2), ``u`` (B, 1)."""
         x1, x2 = y[:, 0:1], y[:, 1:2]
         return ns.cat([x2, -x1 - 0.5 * x2 + self.c * x1**self.p + u[:, 0:1]])
 

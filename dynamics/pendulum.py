@@ -34,6 +34,8 @@ class Pendulum(ControlSystem):
         self.params = {"g": self.g, "L": self.L, "m": self.m, "mu": self.mu, "dt": self.dt, "horizon": self.horizon}
 
     def rhs(self, y: Any, u: Any, ns: Any) -> Any:
+        """``f(y, u) = (θ', (g/L) sin θ - (μ/L) θ' + u/(m L²))`` in (rad/s, rad/s²): (B, 2) from
+        ``y = (θ, θ')`` (B, 2) and the torque ``u`` (B, 1) in N m."""
         th, om = y[:, 0:1], y[:, 1:2]
         acc = (self.g / self.L) * ns.sin(th) - (self.mu / self.L) * om + u[:, 0:1] / (self.m * self.L**2)
         return ns.cat([om, acc])

@@ -71,26 +71,32 @@ class Plant:
     # the system's face, so that a loop can read sizes from a plant as from a system
     @property
     def name(self) -> str:
+        """The system's name."""
         return self.system.name
 
     @property
     def state_dim(self) -> int:
+        """N, the state's size (the system's)."""
         return self.system.state_dim
 
     @property
     def control_dim(self) -> int:
+        """M, the control's size (the system's)."""
         return self.system.control_dim
 
     @property
     def horizon(self) -> int:
+        """T, the number of control intervals (the system's)."""
         return self.system.horizon
 
     @property
     def dt(self) -> float:
+        """The control interval in seconds (the system's)."""
         return self.system.dt
 
     @property
     def dx(self) -> float:
+        """The grid spacing of a field system's energy (the system's; 1 for a lumped one)."""
         return self.system.dx
 
     @property

@@ -96,6 +96,7 @@ class MaskedLinear(nn.Linear):
         self.register_buffer("mask", mask.float())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x (W ⊙ mask)ᵀ + b``: (…, c_out) from ``x`` (…, c_in)."""
         return F.linear(x, self.weight * self.mask, self.bias)
 
 

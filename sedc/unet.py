@@ -41,6 +41,7 @@ class ConvBlock(nn.Module):
         self.norm = nn.GroupNorm(_groups(c_out), c_out)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``Mish(GroupNorm(Conv1d(x)))``: (B, c_out, L) from ``x`` (B, c_in, L)."""
         return F.mish(self.norm(self.conv(x)))
 
 
@@ -55,6 +56,8 @@ class ResidualBlock(nn.Module):
         self.skip = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
     def forward(self, x: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
+        """``Block2(Block1(x) + Linear(Mish(emb))) + skip(x)``: (B, c_out, L) from ``x`` (B, c_in, L) and
+        the step embedding ``emb`` (B, E)."""
         h = self.block1(x) + self.emb(emb)[:, :, None]
         return self.block2(h) + self.skip(x)
 
@@ -119,6 +122,9 @@ class TemporalUNet(nn.Module):
         self.multiple = 2 ** (len(widths) - 1)
 
     def forward(self, x: torch.Tensor, k: torch.Tensor, cond: torch.Tensor | None = None) -> torch.Tensor:
+        """The network's output (B, L, C_out) for ``x`` (B, L, C_in) at diffusion steps ``k`` (B,),
+        conditioned on ``cond`` (B, C_cond) when built with ``cond_dim > 0``: ``L`` is padded to a
+        multiple of 4 for the two down-samplings and cropped back."""
         B, L, _ = x.shape
         pad = (-L) % self.multiple
         h = F.pad(x.transpose(1, 2), (0, pad))  # (B, C, L + pad)
