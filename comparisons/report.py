@@ -1030,15 +1030,17 @@ def _load_record(path: Path, settings: dict[str, Any], version: str) -> dict[str
     return rec if rec.get("settings") == settings and rec.get("code_version") == version else None
 
 
-#: Minutes each unit took when it last ran on a two-core laptop CPU (one torch thread each,
-#: two units at a time), as the page's ``timings.json`` holds them. ``units_at_once > 1``
-#: starts the longest first so that the last to finish is a short one; nothing else reads them.
+#: Minutes each unit took at code version cc49cdd87a1f on a two-core AMD EPYC (one torch thread
+#: each, mostly two units at a time; a resumed unit's earlier tries included), as the page's
+#: ``timings.json`` holds them. ``units_at_once > 1`` and an executor start the longest first so
+#: that the last to finish is a short one; nothing else reads them.
 EXPECTED_MINUTES: dict[str, float] = {
-    "additions-burgers": 105.9, "jellyfish-published": 66.7, "robustness-pendulum": 66.2, "additions-swing39": 22.8,
-    "main-burgers": 104.5, "jellyfish": 41.7, "ablate-burgers": 30.3, "additions-pendulum": 12.1, "main-swing39": 38.6,
-    "dmd-order": 19.6, "ablate-pendulum": 28.5, "noise-burgers": 26.3, "main-pendulum": 22.8, "robustness-kuramoto": 15.8,
-    "dmd-gamma": 13.7, "additions-kuramoto": 8.9, "linear-check": 5.7, "ablate-kuramoto": 14.5, "sweep": 13.3,
-    "main-kuramoto": 15.4, "noise-kuramoto": 13.0, "nonaffine": 7.4, "rank-deficient": 5.8,
+    "additions-burgers": 224.9, "main-burgers": 219.4, "robustness-pendulum": 113.7, "jellyfish": 76.6,
+    "jellyfish-published": 72.5, "ablate-burgers": 71.7, "main-swing39": 59.0, "additions-swing39": 47.9,
+    "ablate-pendulum": 44.2, "main-pendulum": 41.8, "main-kuramoto": 41.4, "noise-burgers": 36.7, "dmd-order": 31.5,
+    "robustness-kuramoto": 29.1, "noise-kuramoto": 28.9, "additions-kuramoto": 28.4, "ablate-kuramoto": 28.1,
+    "dmd-gamma": 22.0, "additions-pendulum": 19.5, "nonaffine": 19.1, "sweep": 19.0, "rank-deficient": 9.3,
+    "linear-check": 8.8,
 }
 
 
