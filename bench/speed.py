@@ -20,8 +20,16 @@ Two parts, on each system named (default kuramoto, pendulum and burgers):
     python bench/speed.py kuramoto --budget train_steps=200 --budget gsf_rounds=1   # profile only
     python bench/speed.py kuramoto pendulum burgers --against 2e9ddbb             # the speed issue's table
     python bench/speed.py kuramoto --against HEAD~3 --no-profile
+    python bench/speed.py kuramoto --against 2e9ddbb --no-profile --set train_steps=1000   # a candidate budget
 
-Both trees are timed one after the other, never side by side, so they see the same machine.
+``--budget`` sets a field for both trees; ``--set`` for this tree (and the profile) only, so a
+candidate preset can be timed against another revision's preset as it stands. ``--json`` writes
+both trees' times and per-task target loss and energy, for `bench/sedc.py --compare`-style
+paired tests.
+
+Both trees are timed one after the other by default, so they see the same machine;
+``--parallel`` runs them at once (each beside the other, on a machine with a core for each),
+which halves the wall clock of a long pair.
 """
 
 from __future__ import annotations
@@ -211,12 +219,20 @@ def _worktree(rev: str, where: str) -> str:
     return path
 
 
-def _timed_child(tree: str, system_name: str, folder: str, budget: dict[str, Any], threads: int) -> dict[str, Any]:
+def _start_child(tree: str, system_name: str, folder: str, budget: dict[str, Any], threads: int) -> subprocess.Popen:
+    """Start the child (`CHILD`) in ``tree`` on the data of ``folder``; it writes ``times.json`` and
+    ``controls.npz`` there."""
     script = os.path.join(folder, "child.py")
     Path(script).write_text(CHILD)
     env = {**os.environ, "PYTHONPATH": tree, "OMP_NUM_THREADS": str(threads)}
-    subprocess.run([sys.executable, script, system_name, folder, json.dumps(budget), str(threads)], cwd=tree, env=env,
-                   check=True)
+    return subprocess.Popen([sys.executable, script, system_name, folder, json.dumps(budget), str(threads)], cwd=tree,
+                            env=env)
+
+
+def _child_result(process: subprocess.Popen, folder: str) -> dict[str, Any]:
+    """Wait for a child; its seconds (training, each execution's planning) and controls."""
+    if process.wait() != 0:
+        raise subprocess.CalledProcessError(process.returncode, process.args)
     times = json.loads(Path(folder, "times.json").read_text())
     controls = np.load(os.path.join(folder, "controls.npz"))
     return {"times": times, "controls": {k: controls[k] for k in controls.files}}
@@ -228,40 +244,80 @@ def _fmt(x: np.ndarray) -> str:
 
 
 def against(system_name: str, rev: str, train_size: int, tasks: int, seed: int, budget: dict[str, Any],
-            threads: int, model_seed: int | None = None) -> None:
+            threads: int, model_seed: int | None = None, this_budget: dict[str, Any] | None = None,
+            json_path: str | None = None, parallel: bool = False) -> None:
     """Time this tree and ``rev`` on the same data and tasks (drawn with ``seed``), each model
-    trained with ``model_seed`` (default ``seed``); print times, ratios and accuracies."""
+    trained with ``model_seed`` (default ``seed``); print times, ratios and accuracies.
+
+    ``budget`` holds SEDCConfig fields for both trees, ``this_budget`` fields for this tree only
+    (on top of ``budget``). ``json_path``: also write both trees' seconds and per-task target
+    loss and energy (lists over the tasks) for each execution there. ``parallel``: run the two
+    trees at the same time (one process each, for a machine with a core for each) instead of one
+    after the other."""
+    this_budget = {**budget, **(this_budget or {})}
     import dynamics
-    from dynamics.metrics import evaluate
 
     system = dynamics.make(system_name)
     data = system.dataset(train_size, seed=seed)
     y0, yf = system.tasks(tasks, seed=seed)
     label = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev], check=True, capture_output=True,
                            text=True).stdout.strip()
+    record: dict[str, Any] = {"system": system_name, "against": label, "budget": budget, "this_budget": this_budget,
+                              "tasks": tasks, "seed": seed, "model_seed": seed if model_seed is None else model_seed,
+                              "parallel": parallel}
+    running: list[tuple[str, subprocess.Popen, str]] = []
     with tempfile.TemporaryDirectory() as tmp:
         tree = _worktree(rev, tmp)
         try:
-            results = {}
+            results: dict[str, dict[str, Any]] = {}
             for name, where in (("this tree", str(ROOT)), (label, tree)):
                 folder = os.path.join(tmp, name.replace(" ", "_"))
                 os.makedirs(folder)
                 np.savez(os.path.join(folder, "data.npz"), y=data.y, u=data.u, y0=y0, yf=yf,
                          seed=seed if model_seed is None else model_seed)
-                results[name] = _timed_child(where, system_name, folder, budget, threads)
+                running.append((name, _start_child(where, system_name, folder,
+                                                   this_budget if name == "this tree" else budget, threads), folder))
+                if not parallel:
+                    results[name] = _child_result(running[-1][1], folder)
+                    _record(record, name, results[name], system, y0, yf, json_path)
+            for name, process, folder in running:
+                if name not in results:
+                    results[name] = _child_result(process, folder)
+                    _record(record, name, results[name], system, y0, yf, json_path)
         finally:
+            for _, process, _ in running:
+                if process.poll() is None:
+                    process.kill()
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", tree], check=False)
-    print(f"\n{system_name}: this tree against {label}; sedc, preset cpu {budget or ''}, {train_size} trajectories, "
-          f"{tasks} tasks, {threads} thread(s), data seed {seed}, model seed {seed if model_seed is None else model_seed}")
+    extra = {k: v for k, v in this_budget.items() if budget.get(k, object()) != v}
+    print(f"\n{system_name}: this tree{f' (with {extra})' if extra else ''} against {label}; sedc, preset cpu "
+          f"{budget or ''}, {train_size} trajectories, "
+          f"{tasks} tasks, {threads} thread(s), data seed {seed}, model seed {seed if model_seed is None else model_seed}"
+          f"{', both trees at once' if parallel else ''}")
     a, b = results["this tree"], results[label]
     print(f"  training: {a['times']['train_seconds']:.1f} s against {b['times']['train_seconds']:.1f} s "
           f"({b['times']['train_seconds'] / a['times']['train_seconds']:.2f}x faster)")
     for execution in ("open-loop", "closed-loop"):
         print(f"  planning {execution}: {a['times'][execution]:.1f} s against {b['times'][execution]:.1f} s "
               f"({b['times'][execution] / a['times'][execution]:.2f}x faster)")
-        for name, r in results.items():
-            ev = evaluate(system, y0, yf, r["controls"][execution])
-            print(f"    {name:10s} target loss {_fmt(ev['target_loss'])}, energy {_fmt(ev['energy'])}")
+        for name in results:
+            ev = record[name][execution]
+            print(f"    {name:10s} target loss {_fmt(np.asarray(ev['target_loss']))}, energy {_fmt(np.asarray(ev['energy']))}")
+
+
+def _record(record: dict[str, Any], name: str, result: dict[str, Any], system: Any, y0: np.ndarray, yf: np.ndarray,
+            json_path: str | None) -> None:
+    """Re-simulate one tree's controls in ``system`` (this tree's `dynamics.evaluate`), put its
+    seconds and per-task target loss and energy into ``record`` and write it to ``json_path``
+    (after each tree, so a run stopped during the second keeps the first)."""
+    from dynamics.metrics import evaluate
+
+    entry = record[name] = {"times": result["times"]}
+    for execution in ("open-loop", "closed-loop"):
+        ev = evaluate(system, y0, yf, result["controls"][execution])
+        entry[execution] = {k: np.asarray(ev[k], dtype=float).tolist() for k in ("target_loss", "energy")}
+    if json_path:
+        Path(json_path).write_text(json.dumps(record, indent=1))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -277,20 +333,33 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch threads of every run (default 1)")
     p.add_argument("--budget", type=budget_item, action="append", default=[], metavar="FIELD=VALUE",
                    help="SEDCConfig field for both trees (e.g. --budget train_steps=500); repeatable")
+    p.add_argument("--set", dest="this_set", type=budget_item, action="append", default=[], metavar="FIELD=VALUE",
+                   help="SEDCConfig field for this tree (and the profile) only, on top of --budget; repeatable")
+    p.add_argument("--parallel", action="store_true",
+                   help="--against: run both trees at once, one process each (each then runs beside the other); "
+                        "default one after the other")
+    p.add_argument("--json", default=None, metavar="FILE",
+                   help="--against: write both trees' times and per-task target loss and energy to FILE "
+                        "(one system; with several, FILE gets the system's name before its suffix)")
     args = p.parse_args(argv)
     args.systems = args.systems or list(SYSTEMS)  # argparse checks a list default against choices as one value
     if not set(args.systems) <= set(SYSTEMS):
         p.error(f"systems: any of {', '.join(SYSTEMS)}; got {' '.join(args.systems)}")
     budget = dict(args.budget)
+    this_set = dict(args.this_set)
     import torch
 
     torch.set_num_threads(args.threads)
     for system_name in args.systems:
         if not args.no_profile:
-            profile(system_name, args.train_size, args.tasks, args.seed, budget)
+            profile(system_name, args.train_size, args.tasks, args.seed, {**budget, **this_set})
         if args.against:
+            json_path = args.json
+            if json_path and len(args.systems) > 1:
+                stem, suffix = os.path.splitext(json_path)
+                json_path = f"{stem}-{system_name}{suffix}"
             against(system_name, args.against, args.train_size, args.tasks, args.seed, budget, args.threads,
-                    args.model_seed)
+                    args.model_seed, this_set, json_path, args.parallel)
 
 
 if __name__ == "__main__":
