@@ -24,8 +24,7 @@ Two parts, on each system named (default kuramoto, pendulum and burgers):
 
 ``--budget`` sets a field for both trees; ``--set`` for this tree (and the profile) only, so a
 candidate preset can be timed against another revision's preset as it stands. ``--json`` writes
-both trees' times and per-task target loss and energy, for `bench/sedc.py --compare`-style
-paired tests.
+both trees' times and per-task target loss and energy (for paired tests over the tasks).
 
 Both trees are timed one after the other by default, so they see the same machine;
 ``--parallel`` runs them at once (each beside the other, on a machine with a core for each),
