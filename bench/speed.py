@@ -23,8 +23,10 @@ Two parts, on each system named (default kuramoto, pendulum and burgers):
     python bench/speed.py kuramoto --against 2e9ddbb --no-profile --set train_steps=1000   # a candidate budget
 
 ``--budget`` sets a field for both trees; ``--set`` for this tree (and the profile) only, so a
-candidate preset can be timed against another revision's preset as it stands. ``--json`` writes
-both trees' times and per-task target loss and energy (for paired tests over the tasks).
+candidate preset can be timed against another revision's preset as it stands. ``--json FILE``
+writes this tree's figures to FILE and the revision's to FILE with ``-REV`` before its suffix, in
+`bench/sedc.py`'s ``--json`` form, so ``python bench/sedc.py --compare FILE FILE-REV`` tests them
+paired over the tasks.
 
 Both trees are timed one after the other by default, so they see the same machine;
 ``--parallel`` runs them at once (each beside the other, on a machine with a core for each),
@@ -244,16 +246,18 @@ def _fmt(x: np.ndarray) -> str:
 
 def against(system_name: str, rev: str, train_size: int, tasks: int, seed: int, budget: dict[str, Any],
             threads: int, model_seed: int | None = None, this_budget: dict[str, Any] | None = None,
-            json_path: str | None = None, parallel: bool = False) -> None:
+            json_path: str | None = None, parallel: bool = False, records: dict[str, dict[str, Any]] | None = None) -> None:
     """Time this tree and ``rev`` on the same data and tasks (drawn with ``seed``), each model
     trained with ``model_seed`` (default ``seed``); print times, ratios and accuracies.
 
     ``budget`` holds SEDCConfig fields for both trees, ``this_budget`` fields for this tree only
-    (on top of ``budget``). ``json_path``: also write both trees' seconds and per-task target
-    loss and energy (lists over the tasks) for each execution there. ``parallel``: run the two
+    (on top of ``budget``). ``json_path``: also write each tree's figures in `bench/sedc.py`'s
+    ``--json`` form (this tree's there, ``rev``'s with ``-REV`` before the suffix), keyed by
+    system in ``records`` so that several systems share the two files. ``parallel``: run the two
     trees at the same time (one process each, for a machine with a core for each) instead of one
     after the other."""
     this_budget = {**budget, **(this_budget or {})}
+    model_seed = seed if model_seed is None else model_seed
     import dynamics
 
     system = dynamics.make(system_name)
@@ -261,9 +265,8 @@ def against(system_name: str, rev: str, train_size: int, tasks: int, seed: int, 
     y0, yf = system.tasks(tasks, seed=seed)
     label = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev], check=True, capture_output=True,
                            text=True).stdout.strip()
-    record: dict[str, Any] = {"system": system_name, "against": label, "budget": budget, "this_budget": this_budget,
-                              "tasks": tasks, "seed": seed, "model_seed": seed if model_seed is None else model_seed,
-                              "parallel": parallel}
+    records = {} if records is None else records
+    paths = {"this tree": json_path, label: _suffixed(json_path, label)} if json_path else {}
     running: list[tuple[str, subprocess.Popen, str]] = []
     with tempfile.TemporaryDirectory() as tmp:
         tree = _worktree(rev, tmp)
@@ -273,16 +276,16 @@ def against(system_name: str, rev: str, train_size: int, tasks: int, seed: int, 
                 folder = os.path.join(tmp, name.replace(" ", "_"))
                 os.makedirs(folder)
                 np.savez(os.path.join(folder, "data.npz"), y=data.y, u=data.u, y0=y0, yf=yf,
-                         seed=seed if model_seed is None else model_seed)
+                         seed=model_seed)
                 running.append((name, _start_child(where, system_name, folder,
                                                    this_budget if name == "this tree" else budget, threads), folder))
                 if not parallel:
                     results[name] = _child_result(running[-1][1], folder)
-                    _record(record, name, results[name], system, y0, yf, json_path)
+                    _record(records.setdefault(name, {}), system_name, results[name], system, y0, yf, paths.get(name))
             for name, process, folder in running:
                 if name not in results:
                     results[name] = _child_result(process, folder)
-                    _record(record, name, results[name], system, y0, yf, json_path)
+                    _record(records.setdefault(name, {}), system_name, results[name], system, y0, yf, paths.get(name))
         finally:
             for _, process, _ in running:
                 if process.poll() is None:
@@ -291,7 +294,7 @@ def against(system_name: str, rev: str, train_size: int, tasks: int, seed: int, 
     extra = {k: v for k, v in this_budget.items() if budget.get(k, object()) != v}
     print(f"\n{system_name}: this tree{f' (with {extra})' if extra else ''} against {label}; sedc, preset cpu "
           f"{budget or ''}, {train_size} trajectories, "
-          f"{tasks} tasks, {threads} thread(s), data seed {seed}, model seed {seed if model_seed is None else model_seed}"
+          f"{tasks} tasks, {threads} thread(s), data seed {seed}, model seed {model_seed}"
           f"{', both trees at once' if parallel else ''}")
     a, b = results["this tree"], results[label]
     print(f"  training: {a['times']['train_seconds']:.1f} s against {b['times']['train_seconds']:.1f} s "
@@ -300,22 +303,34 @@ def against(system_name: str, rev: str, train_size: int, tasks: int, seed: int, 
         print(f"  planning {execution}: {a['times'][execution]:.1f} s against {b['times'][execution]:.1f} s "
               f"({b['times'][execution] / a['times'][execution]:.2f}x faster)")
         for name in results:
-            ev = record[name][execution]
-            print(f"    {name:10s} target loss {_fmt(np.asarray(ev['target_loss']))}, energy {_fmt(np.asarray(ev['energy']))}")
+            ev = records[name][system_name][execution]
+            print(f"    {name:10s} target loss {_fmt(np.asarray(ev['target_losses']))}, energy {_fmt(np.asarray(ev['energies']))}")
 
 
-def _record(record: dict[str, Any], name: str, result: dict[str, Any], system: Any, y0: np.ndarray, yf: np.ndarray,
-            json_path: str | None) -> None:
-    """Re-simulate one tree's controls in ``system`` (this tree's `dynamics.evaluate`), put its
-    seconds and per-task target loss and energy into ``record`` and write it to ``json_path``
-    (after each tree, so a run stopped during the second keeps the first)."""
+def _suffixed(path: str, label: str) -> str:
+    """``path`` with ``-label`` before its suffix."""
+    stem, suffix = os.path.splitext(path)
+    return f"{stem}-{label}{suffix}"
+
+
+def _record(record: dict[str, Any], system_name: str, result: dict[str, Any], system: Any, y0: np.ndarray,
+            yf: np.ndarray, json_path: str | None) -> None:
+    """Re-simulate one tree's controls in ``system`` (this tree's `dynamics.evaluate`) and put its
+    figures into ``record[system_name]`` in `bench/sedc.py`'s ``--json`` form (training seconds;
+    per execution the mean target loss and energy, the per-task lists and the planning seconds);
+    write ``record`` to ``json_path`` after each tree, so a run stopped during the second keeps
+    the first."""
     from dynamics.metrics import evaluate
 
-    entry = record[name] = {"times": result["times"]}
+    entry = record[system_name] = {"train_seconds": result["times"]["train_seconds"]}
     for execution in ("open-loop", "closed-loop"):
         ev = evaluate(system, y0, yf, result["controls"][execution])
-        entry[execution] = {k: np.asarray(ev[k], dtype=float).tolist() for k in ("target_loss", "energy")}
+        losses, energies = (np.asarray(ev[k], dtype=float) for k in ("target_loss", "energy"))
+        entry[execution] = {"target_loss": float(losses.mean()), "energy": float(energies.mean()),
+                            "plan_seconds": result["times"][execution], "target_losses": losses.tolist(),
+                            "energies": energies.tolist()}
     if json_path:
+        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
         Path(json_path).write_text(json.dumps(record, indent=1))
 
 
@@ -338,14 +353,15 @@ def main(argv: list[str] | None = None) -> None:
                    help="--against: run both trees at once, one process each (each then runs beside the other); "
                         "default one after the other")
     p.add_argument("--json", default=None, metavar="FILE",
-                   help="--against: write both trees' times and per-task target loss and energy to FILE "
-                        "(one system; with several, FILE gets the system's name before its suffix)")
+                   help="--against: write this tree's figures to FILE and REV's to FILE with -REV before its suffix, "
+                        "in bench/sedc.py's --json form (compare them with bench/sedc.py --compare)")
     args = p.parse_args(argv)
     args.systems = args.systems or list(SYSTEMS)  # argparse checks a list default against choices as one value
     if not set(args.systems) <= set(SYSTEMS):
         p.error(f"systems: any of {', '.join(SYSTEMS)}; got {' '.join(args.systems)}")
     budget = dict(args.budget)
     this_set = dict(args.this_set)
+    records: dict[str, dict[str, Any]] = {}
     import torch
 
     torch.set_num_threads(args.threads)
@@ -353,12 +369,8 @@ def main(argv: list[str] | None = None) -> None:
         if not args.no_profile:
             profile(system_name, args.train_size, args.tasks, args.seed, {**budget, **this_set})
         if args.against:
-            json_path = args.json
-            if json_path and len(args.systems) > 1:
-                stem, suffix = os.path.splitext(json_path)
-                json_path = f"{stem}-{system_name}{suffix}"
             against(system_name, args.against, args.train_size, args.tasks, args.seed, budget, args.threads,
-                    args.model_seed, this_set, json_path, args.parallel)
+                    args.model_seed, this_set, args.json, args.parallel, records)
 
 
 if __name__ == "__main__":
