@@ -19,21 +19,21 @@ torch thread unless ``--threads``:
   the rest), from `torch.profiler`, as shares of the pass;
 * with ``--compile``: the denoiser under ``torch.compile`` (compile seconds, then ms per
   forward and backward pass against eager);
-* with ``--mish``: Mish in closed form, ``x · w / (w + 2)`` with ``w = eˣ (eˣ + 2)`` (one
-  exponential, no logarithm; `ClosedFormMish`, a custom autograd function with the derivative
-  ``t + x σ(x) (1 − t²)``), against ``torch.nn.functional.mish``: its largest difference from a
-  float64 reference beside the library's, ms forward and forward + backward at the U-Net's
-  activation size (batch × 16 channels × 16 steps) and at the burgers field inverse model's
-  in planning (50 tasks × 10 transitions × 16 channels × 128 cells), and that inverse model's
-  pass with each (forward under ``no_grad``, forward + backward to its input, as guidance
-  takes it); and the plain composition ``x · tanh(softplus(x))`` (softplus with PyTorch's
-  threshold 20, as Mish's own definition; backward by autograd through the three kernels) at
-  the same sizes, in that inverse model, and in the denoiser's pass and a whole training step
-  (`torch.nn.functional.mish`, which `nn.Mish` calls too, replaced by it for the timing);
-* with ``--fold``: the DMD denoiser with O2 folded through UNet2's last 1 × 1 convolution
-  (`FoldedDMD`, the same function to float rounding): its largest difference from the
-  denoiser's output, ms per forward and backward pass and per training step against the
-  denoiser as built.
+* with ``--mish``: the toolkit's Mish (`sedc.unet.mish`: closed form ``x · w / (w + 2)`` with
+  ``w = eˣ (eˣ + 2)``, one exponential, the analytic derivative ``t + x σ(x) (1 − t²)``) against
+  PyTorch's kernel (``torch.nn.functional.mish``) and the plain composition ``x · tanh(softplus(x))``
+  (softplus with PyTorch's threshold 20; backward by autograd through the three kernels): the
+  largest difference of each from a float64 reference; ms forward and forward + backward at the
+  U-Net's activation size (batch × 16 channels × 16 steps) and at the burgers field inverse
+  model's in planning (50 tasks × 10 transitions × 16 channels × 128 cells); that inverse model's
+  pass (forward under ``no_grad``, forward + backward to its input, as guidance takes it), the
+  denoiser's forward and backward pass and a whole training step with each, `sedc.unet.mish`
+  (which every Mish of the toolkit's networks calls) replaced for the timing;
+* with ``--fold``: the DMD denoiser's O2 as the toolkit computes it (folded through UNet2's last
+  1 × 1 convolution, `sedc.denoiser.DMDDenoiser.modes`) against the earlier form that forms
+  UNet2's ``D c²`` output channels and contracts them with ``y_c`` twice (`UnfoldedDMD`, the same
+  function to float rounding): the largest output difference, ms per forward and backward pass
+  and per training step.
 
     python bench/train_step.py kuramoto
     python bench/train_step.py burgers --batches 64,256 --compile
@@ -63,40 +63,10 @@ import sedc  # noqa: E402
 from sedc.training import optimise  # noqa: E402
 
 
-class ClosedFormMish(torch.autograd.Function):
-    """``mish(x) = x · tanh(softplus(x)) = x · w / (w + 2)``, ``w = n (n + 2)``, ``n = e^min(x, 20)``
-    (exact: tanh(log(1 + n)) = ((1 + n)² − 1) / ((1 + n)² + 1)); backward
-    ``t + x σ(x) (1 − t²)`` with ``t = w / (w + 2)`` saved. float32 and float64."""
-
-    @staticmethod
-    def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
-        n = x.clamp(max=20.0).exp_()
-        t = n.add(2).mul_(n)
-        t = t.div_(t + 2)
-        ctx.save_for_backward(x, t)
-        return t * x
-
-    @staticmethod
-    def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
-        x, t = ctx.saved_tensors
-        return t.square().neg_().add_(1).mul_(torch.sigmoid(x)).mul_(x).add_(t).mul_(grad)
-
-
-class _Elementwise(torch.nn.Module):
-    """A module that applies ``fn`` (an activation) to its input."""
-
-    def __init__(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> None:
-        super().__init__()
-        self.fn = fn
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.fn(x)
-
-
 def composed_mish(x: torch.Tensor, inplace: bool = False) -> torch.Tensor:
     """``mish(x) = x · tanh(softplus(x))`` as three library kernels (softplus with its default
     threshold 20, past which it returns x, as `torch.nn.functional.mish` does); autograd
-    differentiates it. ``inplace`` (which `torch.nn.Mish` passes) is ignored: a new tensor."""
+    differentiates it. ``inplace`` (in torch's signature) is ignored: a new tensor."""
     import torch.nn.functional as F
 
     return x * torch.tanh(F.softplus(x))
@@ -104,38 +74,27 @@ def composed_mish(x: torch.Tensor, inplace: bool = False) -> torch.Tensor:
 
 @contextlib.contextmanager
 def _mish_replaced(fn: Callable[[torch.Tensor], torch.Tensor]) -> Iterator[None]:
-    """``torch.nn.functional.mish`` (which `torch.nn.Mish` and the U-Net's blocks call) is ``fn``
-    inside the block."""
-    import torch.nn.functional as F
+    """`sedc.unet.mish` (which the U-Net's blocks and every `sedc.unet.Mish` module call) is
+    ``fn`` inside the block."""
+    import sedc.unet as unet
 
-    kept = F.mish
-    F.mish = fn  # type: ignore[assignment]
+    kept = unet.mish
+    unet.mish = fn  # type: ignore[assignment]
     try:
         yield
     finally:
-        F.mish = kept
+        unet.mish = kept
 
 
-class FoldedDMD(torch.nn.Module):
-    """A `sedc.denoiser.DMDDenoiser` (with O2) whose O2 skips the ``D c²`` output channels of
-    UNet2's last 1 × 1 convolution (weight ``W (D c², w)``, bias ``b (D c²)``, on UNet2's last
-    features ``h (B, L, w)``): with ``s[b, (i, j)] = y_c[b, i] y_c[b, j]``,
-
-        O2[b, l, d] = Σ_ij y_i (W h + b)[b, l, (d, i, j)] y_j
-                    = Σ_w Q[b, d, w] h[b, l, w] + Σ_ij s[b, (i, j)] b[(d, i, j)],
-        Q[b, d, w] = Σ_ij s[b, (i, j)] W[(d, i, j), w],
-
-    which costs ``B D c² w + B L D w`` multiplications in place of ``B L D c² w``. The same
-    function to float rounding; it shares the given denoiser's weights (a shallow copy of UNet2,
-    with a submodule table of its own, whose last convolution is an identity)."""
+class UnfoldedDMD(torch.nn.Module):
+    """A `sedc.denoiser.DMDDenoiser` (with O2) computed as its module docstring writes it: UNet2's
+    full output ``C2 (B, L, D c²)``, then ``O2 = y_cᵀ · reshape(C2)[b, t, d] · y_c``, where the
+    toolkit folds O2 through UNet2's last 1 × 1 convolution and never forms the ``D c²``
+    channels. It shares the given denoiser's weights."""
 
     def __init__(self, dmd: torch.nn.Module) -> None:
         super().__init__()
         self.dmd = dmd
-        self.unet2 = copy.copy(dmd.unet2)
-        self.unet2._modules = dict(dmd.unet2._modules)  # so that replacing `final` leaves dmd's UNet2 as it is
-        self.unet2.final = torch.nn.Sequential(dmd.unet2.final[0], torch.nn.Identity())
-        self.last = dmd.unet2.final[1]
 
     def forward(self, x: torch.Tensor, k: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         """``x̂0`` as `DMDDenoiser.forward`: ``(B, L, D), (B,), (B, 2N) -> (B, L, D)``."""
@@ -144,12 +103,8 @@ class FoldedDMD(torch.nn.Module):
         B, L, D = x.shape
         C1 = dmd.unet1(x, k)
         O1 = torch.einsum("bldc,bc->bld", C1.reshape(B, L, D, dmd.c), y)
-        h = self.unet2(torch.cat([x, C1], dim=-1), k)  # (B, L, w)
-        s = (y[:, :, None] * y[:, None, :]).reshape(B, -1)  # (B, c²)
-        W = self.last.weight[:, :, 0].reshape(D, dmd.c * dmd.c, -1)  # (D, c², w)
-        Q = torch.einsum("bk,dkw->bdw", s, W)
-        O2 = torch.bmm(h, Q.transpose(1, 2)) + (s @ self.last.bias.reshape(D, -1).t())[:, None, :]
-        return O1 + O2
+        C2 = dmd.unet2(torch.cat([x, C1], dim=-1), k).reshape(B, L, D, dmd.c, dmd.c)
+        return O1 + torch.einsum("bi,bldij,bj->bld", y, C2, y)
 
 
 def fold_report(model: Any, denoiser_pass: Callable[[torch.nn.Module], Callable[[], None]], training_step: Callable[[], float],
@@ -159,20 +114,20 @@ def fold_report(model: Any, denoiser_pass: Callable[[torch.nn.Module], Callable[
     if getattr(dmd, "unet2", None) is None:
         print("  --fold: this denoiser has no O2 (no DMD, or linear_only)")
         return
-    folded = FoldedDMD(dmd)
+    unfolded = UnfoldedDMD(dmd)
     with torch.no_grad():
-        ref = dmd(x, k, cond)
-        diff = float((folded(x, k, cond) - ref).abs().max())
-    built, fold = _ms(denoiser_pass(dmd), repeat), _ms(denoiser_pass(folded), repeat)
-    step_built = training_step()
-    model.denoiser = folded
+        ref = unfolded(x, k, cond)
+        diff = float((dmd(x, k, cond) - ref).abs().max())
+    before, fold = _ms(denoiser_pass(unfolded), repeat), _ms(denoiser_pass(dmd), repeat)
+    step_fold = training_step()
+    model.denoiser = unfolded
     try:
-        step_fold = training_step()
+        step_before = training_step()
     finally:
         model.denoiser = dmd
     print(f"  O2 folded through UNet2's last 1x1 convolution: largest difference {diff:.1e} (output up to "
-          f"{float(ref.abs().max()):.1f}); forward + backward {built:.1f} / {fold:.1f} ms ({built / fold:.2f}x), "
-          f"training step {step_built:.1f} / {step_fold:.1f} ms ({step_built / step_fold:.2f}x) (as built / folded)")
+          f"{float(ref.abs().max()):.1f}); forward + backward {before:.1f} / {fold:.1f} ms ({before / fold:.2f}x), "
+          f"training step {step_before:.1f} / {step_fold:.1f} ms ({step_before / step_fold:.2f}x) (unfolded / the toolkit's folded form)")
 
 
 def mish_report(repeat: int, denoiser_pass: Callable[[], None], training_step: Callable[[], float]) -> None:
@@ -181,51 +136,40 @@ def mish_report(repeat: int, denoiser_pass: Callable[[], None], training_step: C
     import torch.nn.functional as F
 
     from sedc.inverse import FieldInverseDynamics
+    from sedc.unet import mish
 
+    forms = {"torch's kernel": F.mish, "closed form": mish, "composition": composed_mish}
     x = torch.linspace(-60, 60, 200_001, dtype=torch.float64)
     ref = x * torch.tanh(F.softplus(x))
-    x32 = x.float()
-    err_lib = float((F.mish(x32).double() - ref).abs().max())
-    err_ours = float((ClosedFormMish.apply(x32).double() - ref).abs().max())
-    err_comp = float((composed_mish(x32).double() - ref).abs().max())
-    print(f"  Mish in closed form: largest difference from float64 {err_ours:.1e} (torch's kernel {err_lib:.1e}, "
-          f"the composition {err_comp:.1e}) on [-60, 60]")
+    errs = ", ".join(f"{name} {float((fn(x.float()).double() - ref).abs().max()):.1e}" for name, fn in forms.items())
+    print(f"  Mish: largest difference from float64 on [-60, 60]: {errs}")
+    names = " / ".join(forms)
+
+    def line(label: str, times: list[float], unit: str = "ms") -> str:
+        ratios = " / ".join(f"{times[0] / t:.2f}x" for t in times[1:])
+        return f"{label} {' / '.join(f'{t:.3g}' for t in times)} {unit} ({ratios} against torch's kernel)"
+
     for label, shape in (("U-Net activation", (64, 16, 16)), ("field inverse model activation", (500, 16, 128))):
         a = torch.randn(*shape)
         ag = a.clone().requires_grad_(True)
         g = torch.randn(*shape)
-        f_lib, f_ours, f_comp = (_ms(lambda fn=fn: fn(a), repeat) for fn in (F.mish, ClosedFormMish.apply, composed_mish))
-        b_lib, b_ours, b_comp = (_ms(lambda fn=fn: torch.autograd.grad(fn(ag), ag, g), repeat)
-                                 for fn in (F.mish, ClosedFormMish.apply, composed_mish))
-        print(f"    {label} {tuple(shape)}: forward {f_lib:.3f} / {f_ours:.3f} / {f_comp:.3f} ms "
-              f"({f_lib / f_ours:.2f}x / {f_lib / f_comp:.2f}x), forward + backward {b_lib:.3f} / {b_ours:.3f} / "
-              f"{b_comp:.3f} ms ({b_lib / b_ours:.2f}x / {b_lib / b_comp:.2f}x) (torch's / closed form / composition)")
-    lib = FieldInverseDynamics(16)
-    variants = {"lib": lib}
-    for name, fn in (("ours", ClosedFormMish.apply), ("comp", composed_mish)):
-        net = copy.deepcopy(lib)
-        for block in net.blocks:
-            block[0], block[2] = _Elementwise(fn), _Elementwise(fn)
-        variants[name] = net
+        fwd = [_ms(lambda fn=fn: fn(a), repeat) for fn in forms.values()]
+        both = [_ms(lambda fn=fn: torch.autograd.grad(fn(ag), ag, g), repeat) for fn in forms.values()]
+        print(f"    {label} {tuple(shape)} ({names}): {line('forward', fwd)}, {line('forward + backward', both)}")
+    net = FieldInverseDynamics(16)
     feats = torch.randn(50, 10, 3, 128)
     fg = feats.clone().requires_grad_(True)
-    times = {}
-    for name, net in variants.items():
-        with torch.no_grad():
-            fwd = _ms(lambda: net(feats), max(repeat // 2, 2))
-        both = _ms(lambda: torch.autograd.grad(net(fg).square().sum(), fg), max(repeat // 2, 2))
-        times[name] = (fwd, both)
-    (f1, b1), (f2, b2), (f3, b3) = times["lib"], times["ours"], times["comp"]
-    print(f"    field inverse model (width 16), 500 transitions: forward {f1:.1f} / {f2:.1f} / {f3:.1f} ms "
-          f"({f1 / f2:.2f}x / {f1 / f3:.2f}x), forward + backward {b1:.1f} / {b2:.1f} / {b3:.1f} ms "
-          f"({b1 / b2:.2f}x / {b1 / b3:.2f}x) (torch's / closed form / composition)")
-    lib_pass = _ms(denoiser_pass, repeat)
-    lib_step = training_step()
-    with _mish_replaced(composed_mish):
-        comp_pass = _ms(denoiser_pass, repeat)
-        comp_step = training_step()
-    print(f"    denoiser forward + backward {lib_pass:.1f} / {comp_pass:.1f} ms ({lib_pass / comp_pass:.2f}x), "
-          f"training step {lib_step:.1f} / {comp_step:.1f} ms ({lib_step / comp_step:.2f}x) (torch's / composition)")
+    fwd, both, passes, steps = [], [], [], []
+    for fn in forms.values():
+        with _mish_replaced(fn):
+            with torch.no_grad():
+                fwd.append(_ms(lambda: net(feats), max(repeat // 2, 2)))
+            both.append(_ms(lambda: torch.autograd.grad(net(fg).square().sum(), fg), max(repeat // 2, 2)))
+            passes.append(_ms(denoiser_pass, repeat))
+            steps.append(training_step())
+    print(f"    field inverse model (width 16), 500 transitions ({names}): {line('forward', fwd)}, "
+          f"{line('forward + backward', both)}")
+    print(f"    denoiser ({names}): {line('forward + backward', passes)}, {line('training step', steps)}")
 
 
 def _ms(fn: Callable[[], object], repeat: int, warm: int = 3) -> float:
@@ -269,7 +213,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--compile", action="store_true", help="also time torch.compile (minutes of compilation)")
     p.add_argument("--ops", action="store_true", help="also profile the pass by operator family")
     p.add_argument("--mish", action="store_true", help="also time Mish in closed form against torch's kernel")
-    p.add_argument("--fold", action="store_true", help="also time the DMD denoiser with O2 folded through its last convolution")
+    p.add_argument("--fold", action="store_true", help="also time the DMD denoiser's folded O2 against the unfolded form")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     system = dynamics.make(args.system)

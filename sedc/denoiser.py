@@ -73,8 +73,15 @@ class DMDDenoiser(nn.Module):
         O1 = torch.einsum("bldc,bc->bld", C1.reshape(B, L, D, self.c), y_c)
         if self.unet2 is None:
             return O1, None
-        C2 = self.unet2(torch.cat([x, C1], dim=-1), k).reshape(B, L, D, self.c, self.c)
-        O2 = torch.einsum("bi,bldij,bj->bld", y_c, C2, y_c)
+        # O2 folded through UNet2's output convolution (weight W (D c², w), bias b): with
+        # s = y_c ⊗ y_c (B, c²), O2[b, l, d] = Σ_w Q[b, d, w] h[b, l, w] + Σ_ij s[b, ij] b[d, ij],
+        # Q = s · W, so C2's D c² channels are never formed (the same function as the einsum of the
+        # module docstring, to float rounding).
+        h = self.unet2.last_features(torch.cat([x, C1], dim=-1), k)  # (B, L, w)
+        last = self.unet2.final[1]
+        s = (y_c[:, :, None] * y_c[:, None, :]).reshape(B, -1)  # (B, c²)
+        Q = torch.einsum("bk,dkw->bdw", s, last.weight[:, :, 0].reshape(D, self.c * self.c, -1))  # (B, D, w)
+        O2 = torch.bmm(h, Q.transpose(1, 2)) + (s @ last.bias.reshape(D, -1).t())[:, None, :]
         return O1, O2
 
     def forward(self, x: torch.Tensor, k: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:

@@ -45,6 +45,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from .unet import Mish
+
 #: Candidate ridge weights ρ of `InverseDynamics.fit_linear` (relative to the number of rows).
 RIDGES = (1e-8, 1e-6, 1e-4, 1e-3, 1e-2, 1e-1, 1.0)
 #: Relative singular-value cutoff of `InverseDynamics.fit_linear` (features are float32: about
@@ -314,7 +316,7 @@ class FieldInverseDynamics(nn.Module):
         super().__init__()
         self.inp = nn.Conv1d(3, width, 5, padding=2)
         self.blocks = nn.ModuleList(
-            nn.Sequential(nn.Mish(), nn.Conv1d(width, width, 3, padding=d, dilation=d), nn.Mish(), nn.Conv1d(width, width, 1))
+            nn.Sequential(Mish(), nn.Conv1d(width, width, 3, padding=d, dilation=d), Mish(), nn.Conv1d(width, width, 1))
             for d in dilations
         )
         self.out = nn.Conv1d(width, 1, 1)
@@ -378,11 +380,11 @@ class FrameInverseDynamics(nn.Module):
         self.frames, self.N, self.extra = (C, H, W), int(observation_dim), int(observation_dim) - C * H * W
         w = int(width)
         self.conv = nn.Sequential(
-            nn.Conv2d(2 * C, w, 3, stride=2, padding=1), nn.Mish(),
-            nn.Conv2d(w, 2 * w, 3, stride=2, padding=1), nn.Mish(),
-            nn.Conv2d(2 * w, 4 * w, 3, stride=2, padding=1), nn.Mish(),
+            nn.Conv2d(2 * C, w, 3, stride=2, padding=1), Mish(),
+            nn.Conv2d(w, 2 * w, 3, stride=2, padding=1), Mish(),
+            nn.Conv2d(2 * w, 4 * w, 3, stride=2, padding=1), Mish(),
         )
-        self.head = nn.Sequential(nn.Linear(4 * w * (H // 8) * (W // 8) + 2 * self.extra, hidden), nn.Mish(),
+        self.head = nn.Sequential(nn.Linear(4 * w * (H // 8) * (W // 8) + 2 * self.extra, hidden), Mish(),
                                   nn.Linear(hidden, controls))
 
     def fit_linear(self, feats: torch.Tensor, u: torch.Tensor, **_: object) -> None:

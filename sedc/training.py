@@ -8,8 +8,10 @@ on the transitions of the batch (standardized controls, teacher-forced component
 `optimise` runs Adam on their sum with gradient-norm clipping and a learning-rate schedule
 (`SEDCConfig.lr_schedule`: cosine to 5 % of the rate, or the paper's step decay ×0.1 at half
 the steps; constant for GSF fine-tuning), optionally with early stopping on a validation set.
-Adam and the clip run in their ``foreach`` form (one kernel over all tensors): the same
-numbers as the per-tensor loop that is PyTorch's default on the CPU, in less time.
+Adam runs in its ``fused`` form (one kernel for the whole update of every tensor; the same
+update as the per-tensor loop that is PyTorch's default on the CPU, to float rounding) and the
+clip in its ``foreach`` form (the same numbers), in less time. The clip bounds the global
+gradient norm of every step, ``g ← g · min(1, grad_clip / ‖g‖₂)`` over all trained tensors.
 `train_inverse` runs the toolkit's extra steps of the inverse model alone on every training
 transition (``inverse_steps``; the paper trains it jointly only).
 """
@@ -99,7 +101,7 @@ def optimise(model: "SEDC", pick: Callable[[torch.Generator], tuple[torch.Tensor
     weights, which are restored)."""
     params = model.parameters() if params is None else params
     loss_fn = model.losses if losses is None else losses
-    opt = torch.optim.Adam(params, lr=lr, foreach=True)  # one kernel per update over all tensors: same numbers
+    opt = torch.optim.Adam(params, lr=lr, fused=True)
     sched = scheduler(opt, schedule, steps, lr)
     best = before = float("nan")
     best_state, bad, done, best_step = None, 0, 0, 0
@@ -164,7 +166,7 @@ def train_inverse(model: "SEDC", train: Trajectories, gen: torch.Generator) -> f
     t0 = time.perf_counter()
     feats, un = transitions(model, train)
     params = list(p for p in model.inverse.parameters() if p.requires_grad)
-    opt = torch.optim.Adam(params, lr=cfg.inverse_learning_rate, foreach=True)
+    opt = torch.optim.Adam(params, lr=cfg.inverse_learning_rate, fused=True)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.inverse_steps, eta_min=0.01 * cfg.inverse_learning_rate)
     B = min(cfg.inverse_field_batch if model.inverse_kind in CONV_KINDS else cfg.inverse_batch, feats.shape[0])
     bar = tqdm(range(cfg.inverse_steps), desc=f"SEDC inverse model {model.system.name}", disable=cfg.quiet, leave=False)

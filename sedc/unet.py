@@ -9,6 +9,7 @@ with zeros at the end to the next multiple of 4 and the output is cropped back t
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 from torch import nn
@@ -28,6 +29,47 @@ def sinusoidal_embedding(k: torch.Tensor, dim: int) -> torch.Tensor:
     return torch.cat([arg.sin(), arg.cos()], dim=-1)[:, :dim]
 
 
+class _ClosedFormMish(torch.autograd.Function):
+    """Mish with one exponential; see `mish`."""
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        n = x.clamp(max=MISH_THRESHOLD).exp_()
+        t = n.add(2).mul_(n)
+        t = t.div_(t + 2)
+        ctx.save_for_backward(x, t)
+        return t * x
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        x, t = ctx.saved_tensors
+        return t.square().neg_().add_(1).mul_(torch.sigmoid(x)).mul_(x).add_(t).mul_(grad)
+
+
+#: Past this input Mish's exponential is held (``tanh(softplus(x)) = 1`` in float32 there).
+MISH_THRESHOLD = 20.0
+
+
+def mish(x: torch.Tensor) -> torch.Tensor:
+    """Mish, ``x · tanh(softplus(x))``, in closed form: ``x · w / (w + 2)`` with
+    ``w = n (n + 2)``, ``n = exp(min(x, 20))`` (exact, as ``tanh(log(1 + n)) = ((1 + n)² − 1) /
+    ((1 + n)² + 1)``), any shape, float32 or float64. One exponential and no logarithm, where
+    `torch.nn.functional.mish` evaluates softplus and tanh; the same function to float rounding.
+    The backward pass is the analytic derivative ``t + x σ(x) (1 − t²)``, ``t = w / (w + 2)``
+    (saved by the forward pass), not autograd through the elementwise kernels. First
+    derivatives only (no ``create_graph``); `python bench/train_step.py SYSTEM --mish` times
+    it against torch's kernel."""
+    return _ClosedFormMish.apply(x)
+
+
+class Mish(nn.Module):
+    """`mish` as a module (no parameters), in place of `torch.nn.Mish`: ``(…) -> (…)``."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``mish(x)``, the shape of ``x``."""
+        return mish(x)
+
+
 def _groups(channels: int) -> int:
     return math.gcd(8, channels)
 
@@ -42,7 +84,7 @@ class ConvBlock(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``Mish(GroupNorm(Conv1d(x)))``: (B, c_out, L) from ``x`` (B, c_in, L)."""
-        return F.mish(self.norm(self.conv(x)))
+        return mish(self.norm(self.conv(x)))
 
 
 class ResidualBlock(nn.Module):
@@ -52,7 +94,7 @@ class ResidualBlock(nn.Module):
         super().__init__()
         self.block1 = ConvBlock(c_in, c_out, kernel)
         self.block2 = ConvBlock(c_out, c_out, kernel)
-        self.emb = nn.Sequential(nn.Mish(), nn.Linear(emb_dim, c_out))
+        self.emb = nn.Sequential(Mish(), nn.Linear(emb_dim, c_out))
         self.skip = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
     def forward(self, x: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
@@ -92,13 +134,13 @@ class TemporalUNet(nn.Module):
         self.base, self.cond_dim = base, cond_dim
         if time_embedding:
             self.features, emb_dim = time_embedding, time_embedding
-            self.step_mlp = nn.Sequential(nn.Linear(time_embedding, 4 * time_embedding), nn.Mish(), nn.Linear(4 * time_embedding, emb_dim))
+            self.step_mlp = nn.Sequential(nn.Linear(time_embedding, 4 * time_embedding), Mish(), nn.Linear(4 * time_embedding, emb_dim))
         else:
             self.features, emb_dim = base, 4 * base
-            self.step_mlp = nn.Sequential(nn.Linear(base, emb_dim), nn.Mish(), nn.Linear(emb_dim, emb_dim))
+            self.step_mlp = nn.Sequential(nn.Linear(base, emb_dim), Mish(), nn.Linear(emb_dim, emb_dim))
         hidden = cond_hidden or emb_dim
         self.cond_mlp = (
-            nn.Sequential(nn.Linear(cond_dim, hidden), nn.Mish(), nn.Linear(hidden, emb_dim)) if cond_dim else None
+            nn.Sequential(nn.Linear(cond_dim, hidden), Mish(), nn.Linear(hidden, emb_dim)) if cond_dim else None
         )
         self.down = nn.ModuleList()
         c = c_in
@@ -125,6 +167,15 @@ class TemporalUNet(nn.Module):
         """The network's output (B, L, C_out) for ``x`` (B, L, C_in) at diffusion steps ``k`` (B,),
         conditioned on ``cond`` (B, C_cond) when built with ``cond_dim > 0``: ``L`` is padded to a
         multiple of 4 for the two down-samplings and cropped back."""
+        return self.final[1](self._trunk(x, k, cond))[:, :, : x.shape[1]].transpose(1, 2)
+
+    def last_features(self, x: torch.Tensor, k: torch.Tensor, cond: torch.Tensor | None = None) -> torch.Tensor:
+        """The last features (B, L, base), before the output's 1 × 1 convolution ``final[1]``
+        (weight ``(C_out, base, 1)``, bias ``(C_out,)``): ``forward(x) = last_features(x) @ W[:, :, 0]ᵀ + b``."""
+        return self._trunk(x, k, cond)[:, :, : x.shape[1]].transpose(1, 2)
+
+    def _trunk(self, x: torch.Tensor, k: torch.Tensor, cond: torch.Tensor | None) -> torch.Tensor:
+        """Everything before ``final[1]``: (B, base, L + pad)."""
         B, L, _ = x.shape
         pad = (-L) % self.multiple
         h = F.pad(x.transpose(1, 2), (0, pad))  # (B, C, L + pad)
@@ -144,4 +195,4 @@ class TemporalUNet(nn.Module):
         for upsample, res1, res2 in self.up:
             h = upsample(h)
             h = res2(res1(torch.cat([h, skips.pop()], dim=1), emb), emb)
-        return self.final(h)[:, :, :L].transpose(1, 2)
+        return self.final[0](h)

@@ -75,6 +75,22 @@ def test_o1_exactly_linear_and_o2_quadratic_in_yc() -> None:
     torch.testing.assert_close(net(x, k, cond), sum(net.modes(x, k, net.f_c(cond))))
 
 
+@pytest.mark.parametrize("D, N, c", [(3, 2, 4), (16, 16, 2), (5, 3, 1)])
+def test_o2_folded_is_the_contraction_of_unet2s_output(D: int, N: int, c: int) -> None:
+    """O2 as `DMDDenoiser.modes` folds it through UNet2's last 1 × 1 convolution equals the module
+    docstring's ``y_cᵀ · reshape(C2)[b, t, d] · y_c`` with UNet2's whole output C2, and
+    `TemporalUNet.last_features` followed by that convolution is the network's output."""
+    torch.manual_seed(0)
+    net = sedc.DMDDenoiser(channels=D, state_dim=N, width=c, base=8, kernel=5).double()
+    x, k, y = torch.randn(3, 11, D, dtype=torch.float64), torch.tensor([0, 4, 7]), torch.randn(3, c, dtype=torch.float64)
+    C1 = net.unet1(x, k)
+    C2 = net.unet2(torch.cat([x, C1], dim=-1), k).reshape(3, 11, D, c, c)
+    torch.testing.assert_close(net.modes(x, k, y)[1], torch.einsum("bi,bldij,bj->bld", y, C2, y), rtol=1e-12, atol=1e-12)
+    h = net.unet2.last_features(torch.cat([x, C1], dim=-1), k)
+    last = net.unet2.final[1]
+    torch.testing.assert_close(h @ last.weight[:, :, 0].t() + last.bias, C2.reshape(3, 11, -1), rtol=1e-12, atol=1e-12)
+
+
 def test_linear_only_returns_o1() -> None:
     torch.manual_seed(0)
     net = sedc.DMDDenoiser(channels=2, state_dim=2, width=3, base=8, kernel=5, linear_only=True).double()
@@ -143,6 +159,49 @@ def test_field_inverse_model_is_translation_equivariant() -> None:
     torch.testing.assert_close(torch.roll(out, 7, dims=-1)[..., 12:50], shifted[..., 12:50])
     torch.testing.assert_close(inv.teacher_forced(x, torch.randn(2, 64)), out)
     assert sedc.field_features(torch.ones(5, 64), torch.zeros(5, 64), 0.5).shape == (5, 3, 64)
+
+
+def test_mish_in_closed_form_is_mish_and_its_derivative() -> None:
+    """`sedc.unet.mish` (one exponential, an analytic backward pass) against x·tanh(softplus(x))
+    in float64: the same function to float32 rounding on [−60, 60], no overflow past the
+    threshold, and gradcheck's finite differences on its derivative."""
+    from sedc.unet import Mish, mish
+
+    x = torch.linspace(-60.0, 60.0, 20001, dtype=torch.float64)
+    ref = x * torch.tanh(torch.nn.functional.softplus(x))
+    got = mish(x.float()).double()
+    assert torch.isfinite(got).all()
+    assert float((got - ref).abs().max()) <= 4e-6 and float(((got - ref).abs() / ref.abs().clamp(min=1.0)).max()) <= 1e-6
+    big = torch.tensor([25.0, 1e4, 3e38])
+    torch.testing.assert_close(mish(big), big)
+    assert torch.autograd.gradcheck(mish, (torch.randn(64, dtype=torch.float64) * 6).requires_grad_())
+    xr = (torch.randn(1000, dtype=torch.float64) * 8).requires_grad_()
+    mish(xr).sum().backward()
+    g = xr.grad.clone()
+    xr.grad = None
+    (xr * torch.tanh(torch.nn.functional.softplus(xr))).sum().backward()
+    torch.testing.assert_close(g, xr.grad)
+    torch.testing.assert_close(Mish()(x), mish(x))
+
+
+def test_every_training_step_clips_the_gradient_norm(lin, data, monkeypatch) -> None:
+    """``grad_clip`` bounds the global gradient norm of every Adam step: the initial joint
+    training, the inverse model's own steps and GSF's fine-tuning (the norm read as Adam steps)."""
+    norms: list[float] = []
+    step = torch.optim.Adam.step
+
+    def recording(self, *args, **kwargs):
+        grads = [p.grad for g in self.param_groups for p in g["params"] if p.grad is not None]
+        norms.append(float(torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(q) for q in grads]))))
+        return step(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", recording)
+    clip = 1e-4
+    m = sedc.SEDC(lin, preset="smoke", seed=0, grad_clip=clip).fit(data)
+    cfg = m.config
+    assert len(norms) >= cfg.train_steps + cfg.inverse_steps + 1  # GSF took at least one step
+    assert max(norms) <= clip * (1 + 1e-4)
+    assert min(norms) > 0.5 * clip  # the smoke model's raw gradients are far above 1e-4: clipped, not vanishing
 
 
 def test_inverse_model_follows_the_config_and_the_system() -> None:
