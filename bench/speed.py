@@ -13,7 +13,9 @@ Two parts, on each system named (default kuramoto, pendulum and burgers):
 * **against** (``--against REV``): the same training and planning, timed in fresh processes
   for this working tree and for revision REV (checked out into a temporary git worktree), on
   the same training trajectories and tasks (simulated once here and handed to both), with one
-  torch thread each (``--threads``). Prints both times, their ratio, and both accuracies (mean
+  torch thread each (``--threads``). Prints both times, their ratio, the seconds of each
+  training phase (initial training, inverse-model steps, each GSF round; from the model's
+  history, without the profile's timers), and both accuracies (mean
   target loss ± standard error and energy over the tasks, open and closed loop), each
   re-simulated here by this tree's `dynamics.evaluate`.
 
@@ -59,7 +61,9 @@ SYSTEMS = ("kuramoto", "pendulum", "burgers")
 
 #: The child of ``--against``: run in a tree's root, it imports that tree's `dynamics` and
 #: `sedc`, trains ``sedc`` on the trajectories of ``data.npz``, plans the tasks open and closed
-#: loop and writes the controls and seconds. Only names both old and new trees have are used.
+#: loop and writes the controls and seconds: the training's, its phases' from the model's
+#: history (the initial training, the inverse-model steps, each GSF round) and each planning
+#: call's. Only names both old and new trees have are used.
 CHILD = r'''
 import json, sys, time
 import numpy as np, torch
@@ -72,7 +76,11 @@ data = dynamics.Trajectories(d["y"], d["u"])
 t0 = time.perf_counter()
 model = sedc.from_name("sedc", system, preset="cpu", seed=int(d["seed"]), quiet=True, **budget).fit(data)
 train_s = time.perf_counter() - t0
-out = {"train_seconds": train_s}
+h = model.history
+first, inverse = h["train"].get("seconds", float("nan")), h["train"].get("inverse_seconds", float("nan"))
+phases = {"initial training": first - inverse, "inverse-model steps": inverse}
+phases.update({f"GSF round {r.get('round', i + 1)}": r.get("seconds", float("nan")) for i, r in enumerate(h["gsf"])})
+out = {"train_seconds": train_s, "phases": phases}
 arrays = {}
 for execution in ("open-loop", "closed-loop"):
     t0 = time.perf_counter()
@@ -299,6 +307,9 @@ def against(system_name: str, rev: str, train_size: int, tasks: int, seed: int, 
     a, b = results["this tree"], results[label]
     print(f"  training: {a['times']['train_seconds']:.1f} s against {b['times']['train_seconds']:.1f} s "
           f"({b['times']['train_seconds'] / a['times']['train_seconds']:.2f}x faster)")
+    for phase in dict.fromkeys([*a["times"].get("phases", {}), *b["times"].get("phases", {})]):
+        ta, tb = (r["times"].get("phases", {}).get(phase, float("nan")) for r in (a, b))
+        print(f"    {phase:20s} {ta:8.1f} s against {tb:8.1f} s")
     for execution in ("open-loop", "closed-loop"):
         print(f"  planning {execution}: {a['times'][execution]:.1f} s against {b['times'][execution]:.1f} s "
               f"({b['times'][execution] / a['times'][execution]:.2f}x faster)")
@@ -316,13 +327,15 @@ def _suffixed(path: str, label: str) -> str:
 def _record(record: dict[str, Any], system_name: str, result: dict[str, Any], system: Any, y0: np.ndarray,
             yf: np.ndarray, json_path: str | None) -> None:
     """Re-simulate one tree's controls in ``system`` (this tree's `dynamics.evaluate`) and put its
-    figures into ``record[system_name]`` in `bench/sedc.py`'s ``--json`` form (training seconds;
-    per execution the mean target loss and energy, the per-task lists and the planning seconds);
+    figures into ``record[system_name]`` in `bench/sedc.py`'s ``--json`` form (training seconds
+    and, as ``train_phases``, the seconds of its phases; per execution the mean target loss and
+    energy, the per-task lists and the planning seconds);
     write ``record`` to ``json_path`` after each tree, so a run stopped during the second keeps
     the first."""
     from dynamics.metrics import evaluate
 
-    entry = record[system_name] = {"train_seconds": result["times"]["train_seconds"]}
+    entry = record[system_name] = {"train_seconds": result["times"]["train_seconds"],
+                                   "train_phases": result["times"].get("phases", {})}
     for execution in ("open-loop", "closed-loop"):
         ev = evaluate(system, y0, yf, result["controls"][execution])
         losses, energies = (np.asarray(ev[k], dtype=float) for k in ("target_loss", "energy"))
