@@ -62,7 +62,8 @@ SYSTEMS = ("kuramoto", "pendulum", "burgers")
 #: The child of ``--against``: run in a tree's root, it imports that tree's `dynamics` and
 #: `sedc`, trains ``sedc`` on the trajectories of ``data.npz``, plans the tasks open and closed
 #: loop and writes the controls and seconds: the training's, its phases' from the model's
-#: history (the initial training, the inverse-model steps, each GSF round) and each planning
+#: history (the initial training, which here includes the data split, the statistics and the
+#: validation pass of round 0; the inverse-model steps; each GSF round) and each planning
 #: call's. Only names both old and new trees have are used.
 CHILD = r'''
 import json, sys, time
@@ -307,9 +308,9 @@ def against(system_name: str, rev: str, train_size: int, tasks: int, seed: int, 
     a, b = results["this tree"], results[label]
     print(f"  training: {a['times']['train_seconds']:.1f} s against {b['times']['train_seconds']:.1f} s "
           f"({b['times']['train_seconds'] / a['times']['train_seconds']:.2f}x faster)")
-    for phase in dict.fromkeys([*a["times"].get("phases", {}), *b["times"].get("phases", {})]):
-        ta, tb = (r["times"].get("phases", {}).get(phase, float("nan")) for r in (a, b))
-        print(f"    {phase:20s} {ta:8.1f} s against {tb:8.1f} s")
+    pa, pb = (r["times"].get("phases", {}) for r in (a, b))
+    for phase in dict.fromkeys([*pa, *pb]):
+        print(f"    {phase:20s} {pa.get(phase, float('nan')):8.1f} s against {pb.get(phase, float('nan')):8.1f} s")
     for execution in ("open-loop", "closed-loop"):
         print(f"  planning {execution}: {a['times'][execution]:.1f} s against {b['times'][execution]:.1f} s "
               f"({b['times'][execution] / a['times'][execution]:.2f}x faster)")
