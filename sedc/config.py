@@ -104,7 +104,7 @@ class SEDCConfig:
     inverse_field_width: int = 16
     """Channels of the convolutional inverse models ('field-conv'; 'frame-conv' doubles them at each of its three strides)."""
     inverse_field_batch: int = 128
-    """Transitions per inverse-model step of the convolutional inverse models (each holds a whole field or frame), in place of inverse_batch."""
+    """Transitions per inverse-model step of the convolutional inverse models (each holds a whole field or frame), in place of inverse_batch; in the joint and GSF steps, the ⌈inverse_field_batch / T⌉ of each batch's trajectories that their loss takes, spread over the batch (`SEDC.losses`)."""
     # ------------------------------------------------------------------ training
     train_steps: int = 4000
     """Optimiser steps of the initial training (diffusion and inverse model jointly)."""

@@ -261,7 +261,13 @@ class SEDC:
 
     # ------------------------------------------------------------------ losses
     def losses(self, y: torch.Tensor, u: torch.Tensor, k: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(diffusion loss, inverse loss)`` on a batch (float32 tensors on the device)."""
+        """``(diffusion loss, inverse loss)`` on a batch (float32 tensors on the device).
+
+        A convolutional inverse model (`CONV_KINDS`) costs far more per transition, so its loss
+        takes n = ⌈``inverse_field_batch`` / T⌉ of the batch's B trajectories, rows ⌊j B / n⌋
+        for j < n: spread over the batch, so that a batch made of parts (GSF's pool rows, then
+        its generated rows; validation's trajectories, each repeated at every scored step)
+        gives each part its share."""
         x0 = self._encode(y, u)
         y0n, yfn = x0[:, 0, : self.N], x0[:, -1, : self.N]
         x_k = self._condition(y0n, yfn)(self.schedule.q_sample(x0, k, noise))
@@ -272,9 +278,10 @@ class SEDC:
         loss_diff = err.mean()
         if self.inverse is None:
             return loss_diff, torch.zeros((), device=self.device)
-        if self.inverse_kind in CONV_KINDS:  # a convolution costs far more per transition: a share of the batch
-            n = -(-self.config.inverse_field_batch // self.T)
-            y, u = y[:n], u[:n]
+        if self.inverse_kind in CONV_KINDS:  # a share of the batch, spread over it (see the docstring)
+            n = min(-(-self.config.inverse_field_batch // self.T), y.shape[0])
+            rows = torch.div(torch.arange(n, device=y.device) * y.shape[0], n, rounding_mode="floor")
+            y, u = y[rows], u[rows]
         un = self.standardize_u(u)
         pred = self.inverse.teacher_forced(self.features(y[:, :-1], y[:, 1:]), un)
         return loss_diff, ((pred - un) ** 2).mean()

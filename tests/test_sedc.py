@@ -161,6 +161,26 @@ def test_field_inverse_model_is_translation_equivariant() -> None:
     assert sedc.field_features(torch.ones(5, 64), torch.zeros(5, 64), 0.5).shape == (5, 3, 64)
 
 
+def test_conv_inverse_loss_takes_rows_spread_over_the_batch(monkeypatch) -> None:
+    """A convolutional inverse model's loss takes n = ⌈inverse_field_batch / T⌉ of the batch's
+    B trajectories, rows ⌊j B / n⌋, so a batch made of two parts (GSF's pool rows, then its
+    generated rows) gives both their share; with B ≤ n it takes every row."""
+    burgers = dynamics.make("burgers")
+    m = sedc.SEDC(burgers, preset="smoke", inverse_field_batch=4 * burgers.horizon)  # n = 4
+    data = burgers.dataset(8, seed=0)
+    m._fit_stats(data)
+    seen: list[torch.Tensor] = []
+    forward = m.inverse.teacher_forced
+    monkeypatch.setattr(m.inverse, "teacher_forced", lambda f, u: (seen.append(f), forward(f, u))[1])
+    y, u = m.batch(data, np.arange(8))
+    k, noise = m.draw(torch.Generator().manual_seed(0), 8)
+    m.losses(y, u, k, noise)
+    rows = [0, 2, 4, 6]
+    torch.testing.assert_close(seen[0], m.features(y[rows, :-1], y[rows, 1:]))
+    m.losses(y[:3], u[:3], k[:3], noise[:3])
+    torch.testing.assert_close(seen[1], m.features(y[:3, :-1], y[:3, 1:]))
+
+
 def test_mish_in_closed_form_is_mish_and_its_derivative() -> None:
     """`sedc.unet.mish` (one exponential, an analytic backward pass) against x·tanh(softplus(x))
     in float64: the same function to float32 rounding on [−60, 60], no overflow past the
