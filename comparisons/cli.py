@@ -149,7 +149,8 @@ def _device_arg(p: argparse.ArgumentParser) -> None:
 
 def _budget_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--budget", type=_budget_item, action="append", default=[], metavar="FIELD=VALUE",
-                   help="an SEDCConfig field that replaces the preset's in every diffusion method, except where the "
+                   help="an SEDCConfig field that replaces the preset's (and the system's own budget of the preset, "
+                        "sedc.SYSTEM_BUDGETS) in every diffusion method, except where the "
                         "method fixes it (e.g. --budget gsf_samples=100 --budget train_steps=1500); repeatable")
     _device_arg(p)
 

@@ -117,8 +117,9 @@ LEFT_OUT: dict[str, dict[str, tuple[str, ...]]] = {"cpu": {"jellyfish": ("sedc-p
 #: study's σ = 0 and DMD γ's γ = 1), and linear-check on ``LINEAR`` (``REDUCED``'s steps,
 #: with the preset's three GSF rounds that its round-by-round table is about).
 #: ``REDUCED`` (kuramoto, swing39, the oscillators, rank_deficient and nonaffine_mimo): 1000 diffusion and 1200 inverse steps,
-#: one GSF round of 100 plans and at most 200 fine-tuning steps, instead of 2500, 3000, three
-#: rounds of 300 and 400. ``LEAN`` (pendulum and burgers, whose horizon of 128 steps and
+#: one GSF round of 100 plans and at most 200 fine-tuning steps, instead of the preset's 2500,
+#: 3000, three rounds of 300 and 400 (kuramoto's own: 1000, 500, three rounds of 200 and 100,
+#: `sedc.SYSTEM_BUDGETS`). ``LEAN`` (pendulum and burgers, whose horizon of 128 steps and
 #: 128-cell state make each step 4-6× dearer): 600 / 800 steps, one GSF round of 50 plans
 #: and 100 fine-tuning steps.
 REDUCED: dict[str, Any] = {"train_steps": 1000, "inverse_steps": 1200, "gsf_rounds": 1, "gsf_samples": 100, "gsf_max_steps": 200}

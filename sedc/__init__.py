@@ -24,7 +24,7 @@ peers `sedc.rdm`, `sedc.diffphycon`.
 from __future__ import annotations
 
 from .actuation import ActuationStructure
-from .config import PRESETS, SEDCConfig, field_names, make_config
+from .config import PRESETS, SYSTEM_BUDGETS, SEDCConfig, field_names, make_config
 from .denoiser import DMDDenoiser, SingleDenoiser, dmd_width
 from .diffphycon import DiffPhyCon, DiffPhyConConfig, prior_weight_schedule
 from .diffusion import Schedule, p_sample_loop
@@ -39,7 +39,7 @@ from .unet import TemporalUNet
 __all__ = [
     "ADDITIONS", "AcceleratedDescent", "ActuationStructure", "DMDDenoiser", "DiffPhyCon", "DiffPhyConConfig",
     "FieldInverseDynamics", "InverseDynamics", "LimitedMemoryBFGS", "METHODS", "PAPER_GUIDANCE_SCALES", "PEERS", "PRESETS", "RDM",
-    "RDMConfig", "SEDC", "SEDCConfig", "Schedule", "SingleDenoiser", "TemporalUNet", "count_parameters", "dmd_width",
+    "RDMConfig", "SEDC", "SEDCConfig", "SYSTEM_BUDGETS", "Schedule", "SingleDenoiser", "TemporalUNet", "count_parameters", "dmd_width",
     "field_features", "field_names", "from_name", "is_name", "make_config", "match_parameters", "names",
     "p_sample_loop", "pair_features", "paper_guidance_scale", "paper_overrides", "prior_weight_schedule",
     "transition_features",

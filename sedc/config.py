@@ -10,9 +10,12 @@ Three presets fill it (`PRESETS`); keyword overrides replace single fields:
   K = 128 diffusion steps, Adam with a step decay ×0.1, inverse model with 64 hidden units, and
   its long training; meant for a GPU.
 
-Presets fix sizes and budgets; the *method* (`sedc.METHODS`) fixes what the model does. The
-toolkit's additions to the published method are named switches here (`ADDITION_FIELDS` says
-which fields each one owns): the inverse model (``inverse_model``), the guidance form
+Presets fix sizes and budgets, and a preset can give a system its own budget
+(`SYSTEM_BUDGETS`: preset ``cpu`` trains kuramoto and the pendulum with shorter budgets and samples
+kuramoto, the pendulum and burgers with 10 strided steps, where measurement showed the accuracy
+kept); the *method* (`sedc.METHODS`) fixes what the model does. The toolkit's additions to the
+published method are named switches here (`sedc.methods.PAPER_VALUES` says which fields each one
+owns): the inverse model (``inverse_model``), the guidance form
 (``guidance``), the final guidance steps (``guidance_final_steps``), the consistency projection
 (``consistency``), least-norm controls (``least_norm``) and GSF's batch mixture and early
 stopping (``gsf_new_fraction``, ``gsf_validation``). ``sedc-paper`` turns all of them off.
@@ -290,10 +293,11 @@ GSF_FIELDS = tuple(f for f in field_names() if f.startswith("gsf_"))
 
 #: The seed paper's sizes (preset ``paper`` and method ``sedc-paper``; Appendix C): U-Net widths
 #: {1, 2, 4} × D, time embedding 32, condition embedding N, batch 32, K = 128, Adam with step
-#: decay ×0.1. Its learning rate is not given: 1e-3 (Adam's default) is the decision.
+#: decay ×0.1, and sampling that runs all K steps. Its learning rate is not given: 1e-3 (Adam's
+#: default) is the decision.
 PAPER_SIZES: dict[str, Any] = dict(
     unet_base="D", time_embedding=32, cond_embedding="N", dmd_width="N", diffusion_steps=128, batch_size=32,
-    lr_schedule="step", learning_rate=1e-3,
+    lr_schedule="step", learning_rate=1e-3, sampling_steps=0,
 )
 #: The paper's inverse model: an autoregressive MLP with 64 hidden units (two hidden layers:
 #: the paper gives the width, not the depth), trained jointly with the denoiser only.
@@ -321,12 +325,34 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-def make_config(preset: str = "cpu", **overrides: Any) -> SEDCConfig:
-    """Preset ``preset`` with ``overrides`` applied; unknown presets or fields raise ValueError."""
+#: Budgets of a preset for one system, by preset and system name, on top of the preset's own
+#: (`make_config` with ``system``). Preset ``cpu`` trains kuramoto and the pendulum for 1000
+#: diffusion and 500 inverse-model steps and fine-tunes each GSF round for at most 100 steps on
+#: 200 plans, and samples every system here with 10 of K's steps (`SEDCConfig.sampling_steps`);
+#: burgers keeps the preset's training and takes 150 plans per round. Each entry is there because
+#: `bench/speed.py` measured it against the full preset on 50 tasks within the speed issue's
+#: accuracy bar (README, Benchmarks); a system without an entry (swing39, the oscillators,
+#: rank_deficient, nonaffine_mimo, the jellyfish, any new one) trains on the preset as it stands.
+SYSTEM_BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
+    "cpu": {
+        "kuramoto": dict(train_steps=1000, inverse_steps=500, gsf_max_steps=100, gsf_samples=200, sampling_steps=10),
+        "pendulum": dict(train_steps=1000, inverse_steps=500, gsf_max_steps=100, gsf_samples=200, sampling_steps=10),
+        "burgers": dict(gsf_samples=150, sampling_steps=10),
+    },
+}
+
+
+def make_config(preset: str = "cpu", system: str | None = None, **overrides: Any) -> SEDCConfig:
+    """Preset ``preset`` ← the preset's budget for the system named ``system``
+    (`SYSTEM_BUDGETS`; none when ``system`` is None or has no entry) ← ``overrides``; unknown
+    presets or fields raise ValueError."""
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; expected one of {', '.join(PRESETS)}")
+    if system is not None and not isinstance(system, str):
+        raise ValueError(f"system must be a system's name (str) or None; got {type(system).__name__}")
     _check_fields(overrides)
-    return SEDCConfig(**{**PRESETS[preset], **overrides})
+    budget = SYSTEM_BUDGETS.get(preset, {}).get(system, {}) if system is not None else {}
+    return SEDCConfig(**{**PRESETS[preset], **budget, **overrides})
 
 
 def to_json_text(blob: dict[str, Any]) -> str:

@@ -17,13 +17,14 @@ named additions of `ADDITIONS`, each a group of `SEDCConfig` fields whose paper 
 * ``gsf``: GSF batches with a growing share of generated trajectories and early stopping on the
   latest round's (Algorithm 1: uniform batches from the augmented pool, validation on held-out
   data and generated trajectories);
-* ``sizes``: the preset's network sizes and schedule in place of the paper's (U-Net widths
-  {1, 2, 4} × D, time embedding 32, condition embedding N, K = 128, batch 32, Adam with step
-  decay ×0.1, learning rate 1e-3).
+* ``sizes``: the preset's network sizes, schedule and sampling steps in place of the paper's
+  (U-Net widths {1, 2, 4} × D, time embedding 32, condition embedding N, K = 128, batch 32, Adam
+  with step decay ×0.1, learning rate 1e-3, sampling through all K steps).
 
 ``sedc-paper+a+b…`` is the published method with additions a, b, … (any subset, in any order);
 with all of them it is ``sedc``. Under preset ``cpu`` the published method keeps its architecture
-and trains the preset's (fewer) steps (``train_steps``, GSF's rounds and samples); preset
+and trains the preset's (fewer) steps (``train_steps``, GSF's rounds and samples, with the
+system's own budget where `sedc.config.SYSTEM_BUDGETS` gives one, as every method does); preset
 ``smoke`` also keeps its own K (`SMOKE_KEEPS`), for tests.
 
 **Peers**, each as the seed paper ran it (the paper's inverse model, guidance and sizes) and,
@@ -205,7 +206,8 @@ def from_name(name: str, system: dynamics.ControlSystem, preset: str = "cpu", se
               budget: dict[str, Any] | None = None, **overrides: Any) -> SEDC:
     """Build the method ``name`` (see the module docstring): an `SEDC`, `RDM` or `DiffPhyCon`.
 
-    The config is preset ← ``budget`` ← the method's form (the paper's values, for the published
+    The config is preset ← the system's budget of the preset (`sedc.config.SYSTEM_BUDGETS`) ←
+    ``budget`` ← the method's form (the paper's values, for the published
     forms) ← the method's own settings ← ``overrides``. ``budget`` holds `SEDCConfig` fields that
     replace the preset's for every method, except where the method fixes the field itself (a
     report uses it to shorten training); ``overrides`` replace anything. ``sedc-no-dsd`` and

@@ -77,7 +77,8 @@ class SEDC:
         The system to control; GSF simulates its generated controls in it and closed-loop
         execution runs it as the plant.
     preset : {"smoke", "cpu", "paper"}
-        Base configuration (`sedc.config.PRESETS`).
+        Base configuration (`sedc.config.PRESETS`), with the preset's budget for this system
+        where it has one (`sedc.config.SYSTEM_BUDGETS`, keyed by ``system.name``).
     seed : int
         Seeds network initialisation, batches, diffusion noise and planning (same seed, same
         plans on the CPU).
@@ -90,7 +91,7 @@ class SEDC:
             raise ValueError(f"system must be a dynamics.ControlSystem; got {type(system).__name__}")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed must be a non-negative int; got {seed!r}")
-        self.config: SEDCConfig = make_config(preset, **overrides)
+        self.config: SEDCConfig = make_config(preset, system=system.name, **overrides)
         if self.config.device.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError(f"device={self.config.device!r} requested but CUDA is not available")
         self.system, self.preset, self.seed = system, preset, int(seed)

@@ -540,6 +540,30 @@ def test_config_frozen_documented_and_json_roundtrip() -> None:
         sedc.make_config(preset)
 
 
+def test_system_budgets_sit_between_the_preset_and_the_overrides() -> None:
+    """`SYSTEM_BUDGETS`: a named system gets its entry on top of the preset, a system without one
+    the preset as it stands; overrides, a method's budget and the paper's sampling win over it."""
+    table = sedc.SYSTEM_BUDGETS["cpu"]
+    for name, budget in table.items():
+        dynamics.make(name)  # every entry names a system
+        cfg = sedc.make_config("cpu", system=name)
+        assert {k: getattr(cfg, k) for k in budget} == budget
+        assert any(sedc.PRESETS["cpu"].get(k, getattr(SEDCConfig(), k)) != v for k, v in budget.items())
+    assert "oscillator" not in table
+    assert sedc.make_config("cpu", system="oscillator") == sedc.make_config("cpu") == sedc.make_config("cpu", system=None)
+    assert sedc.make_config("smoke", system="kuramoto") == sedc.make_config("smoke")
+    assert sedc.make_config("cpu", system="kuramoto", train_steps=7).train_steps == 7
+    kuramoto, oscillator = dynamics.make("kuramoto"), dynamics.make("oscillator")
+    assert sedc.SEDC(kuramoto, preset="cpu").config == sedc.make_config("cpu", system="kuramoto")
+    assert sedc.SEDC(oscillator, preset="cpu").config == sedc.make_config("cpu")
+    assert sedc.from_name("sedc", kuramoto, preset="cpu", budget={"train_steps": 3}).config.train_steps == 3
+    paper = sedc.from_name("sedc-paper", kuramoto, preset="cpu").config
+    assert (paper.train_steps, paper.sampling_steps) == (table["kuramoto"]["train_steps"], 0)
+    assert sedc.from_name("sedc-paper+sizes", kuramoto, preset="cpu").config.sampling_steps == table["kuramoto"]["sampling_steps"]
+    with pytest.raises(ValueError, match="system must be a system's name"):
+        sedc.make_config("cpu", system=kuramoto)  # type: ignore[arg-type]
+
+
 def test_sedc_imports_only_dynamics() -> None:
     import pathlib
 
@@ -941,7 +965,8 @@ def test_paper_method_turns_every_addition_off() -> None:
     assert (paper.unet_base, paper.time_embedding, paper.cond_embedding, paper.diffusion_steps, paper.batch_size,
             paper.lr_schedule) == ("D", 32, "N", 128, 32, "step")
     assert paper.guidance_scale in sedc.PAPER_GUIDANCE_SCALES and paper.gsf_guidance_scale == paper.guidance_scale
-    assert paper.train_steps == sedc.make_config("cpu").train_steps  # the preset's training budget
+    assert paper.train_steps == sedc.make_config("cpu", system="kuramoto").train_steps  # the preset's training budget
+    assert paper.sampling_steps == 0  # the paper samples through all K steps
     full = sedc.from_name("sedc-paper+" + "+".join(sedc.ADDITIONS), system, preset="cpu").config
     assert full == sedc.from_name("sedc", system, preset="cpu").config
     as_paper = dataclasses.asdict(paper)
