@@ -12,8 +12,8 @@ Three presets fill it (`PRESETS`); keyword overrides replace single fields:
 
 Presets fix sizes and budgets, and a preset can give a system its own budget
 (`SYSTEM_BUDGETS`: preset ``cpu`` trains kuramoto and the pendulum with shorter budgets and samples
-kuramoto, the pendulum and burgers with 10 strided steps, where measurement showed the accuracy
-kept); the *method* (`sedc.METHODS`) fixes what the model does. The toolkit's additions to the
+kuramoto, the pendulum and burgers with 10 strided steps, where measurement put the accuracy
+within the speed issue's bar); the *method* (`sedc.METHODS`) fixes what the model does. The toolkit's additions to the
 published method are named switches here (`sedc.methods.PAPER_VALUES` says which fields each one
 owns): the inverse model (``inverse_model``), the guidance form
 (``guidance``), the final guidance steps (``guidance_final_steps``), the consistency projection
@@ -330,9 +330,11 @@ PRESETS: dict[str, dict[str, Any]] = {
 #: diffusion and 500 inverse-model steps and fine-tunes each GSF round for at most 100 steps on
 #: 200 plans, and samples every system here with 10 of K's steps (`SEDCConfig.sampling_steps`);
 #: burgers keeps the preset's training and takes 150 plans per round. Each entry is there because
-#: `bench/speed.py` measured it against the full preset on 50 tasks within the speed issue's
-#: accuracy bar (README, Benchmarks); a system without an entry (swing39, the oscillators,
-#: rank_deficient, nonaffine_mimo, the jellyfish, any new one) trains on the preset as it stands.
+#: `bench/speed.py` measured it on 50 tasks within the speed issue's accuracy bar against that
+#: issue's starting revision at the full preset (README, Benchmarks, which also says what each
+#: gives up against the full preset of this code); a system without an entry (swing39, the
+#: oscillators, rank_deficient, nonaffine_mimo, the jellyfish, any new one) trains on the preset
+#: as it stands. Pass the preset's values as overrides to train on its full budget.
 SYSTEM_BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
     "cpu": {
         "kuramoto": dict(train_steps=1000, inverse_steps=500, gsf_max_steps=100, gsf_samples=200, sampling_steps=10),
