@@ -314,6 +314,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "--sections jellyfish its whole section)")
     p.add_argument("--resume", action="store_true",
                    help="keep the units already in --out that ran with the same settings and code version; run the rest")
+    p.add_argument("--no-shared-trainings", action="store_true",
+                   help="train every model in its own unit (default: units share the trainings they have in common "
+                        "through OUT/.trainings/, with the same numbers)")
     p.add_argument("--units-at-once", type=_positive_int, default=1,
                    help="units run side by side, each in a process of its own, longest first (default 1; on two cores "
                         "use 2, with one torch thread each; the README quotes how long the page took; "
@@ -549,7 +552,7 @@ def _dispatch(args: argparse.Namespace, argv: Sequence[str], executor: Executor)
         where = {"executor": executor, "threads": executor.threads} if executor.name == "ray" else {
             "jobs": args.jobs, "threads": args.threads, "units_at_once": args.units_at_once}
         page = report(out, preset=args.preset, seeds=seeds, n_tasks=args.tasks, sections=sections, units=units, progress=progress,
-                      resume=args.resume, device=args.device, **where)
+                      resume=args.resume, device=args.device, share_trainings=not args.no_shared_trainings, **where)
         print(f"wrote {page}")
         return 0
     if args.command == "sweep":

@@ -43,6 +43,8 @@ from dynamics.metrics import evaluate
 
 from . import methods as registry
 from .executors import Executor, Task, chosen, describe_exception, picklable, worker_pool  # noqa: F401 (worker_pool: re-export)
+from .trainings import TrainingStore, origin_of
+from .trainings import active as active_trainings
 
 
 @dataclass
@@ -562,7 +564,8 @@ class CompareRun:
                  progress: Callable[[str], None] | None = print,
                  data_transform: Callable[[dynamics.Trajectories, int], dynamics.Trajectories] | None = None,
                  plots: bool = True, budget: dict[str, Any] | None = None, resume: bool = False,
-                 executor: Executor | None = None, label: str | None = None) -> None:
+                 executor: Executor | None = None, label: str | None = None,
+                 trainings: TrainingStore | None = None) -> None:
         if not isinstance(system, dynamics.ControlSystem):
             raise ValueError(f"compare needs a dynamics.ControlSystem; got {type(system).__name__}")
         if preset not in PRESETS:
@@ -590,6 +593,8 @@ class CompareRun:
         self.system, self.y0, self.yf, self.seeds, self.train_size = system, y0, yf, seeds, int(train_size)
         self.preset, self.progress, self.data_transform, self.plots = preset, progress, data_transform, plots
         self.label = label or system.name
+        self.trainings = trainings if trainings is not None else active_trainings()
+        self.origin = origin_of(self.trainings, out, self.label) if self.trainings is not None else self.label
         self._results: dict[str, dict[int, MethodResult]] = {n: {} for n in self.names}
 
     def results(self) -> dict[str, list[MethodResult]]:
@@ -627,9 +632,14 @@ class CompareRun:
             self.store.add(seed, r, seed == self.seeds[0], self.y0, self.yf)
             self._write(figures=r.train_seconds + r.plan_seconds >= PLOT_AFTER_SECONDS, done=self.results())
 
+    def trained(self, data: dynamics.Trajectories) -> dict[str, tuple[Any, float, str, int]]:
+        """The mapping through which the methods of one seed share trainings (`run_method`):
+        backed by the run's `TrainingStore` when it has one, else empty."""
+        return self.trainings.trainings(self.system, data, self.origin) if self.trainings is not None else {}
+
     def run_here(self, seed: int, data: dynamics.Trajectories, names: list[str]) -> None:
         """Run ``names`` for ``seed`` in this process, one after another, sharing trainings."""
-        trained: dict[str, tuple[Any, float, str, int]] = {}  # trainings that later methods share
+        trained = self.trained(data)  # trainings that later methods share
         for name in names:
             if self.progress:
                 self.progress(f"[{self.system.name} seed {seed}] {name} ...")
@@ -684,6 +694,7 @@ def compare(
     budget: dict[str, Any] | None = None,
     resume: bool = False,
     executor: Executor | None = None,
+    trainings: TrainingStore | None = None,
 ) -> Comparison:
     """Train every method on ``system.dataset(train_size, seed)`` and score it on the tasks.
 
@@ -709,10 +720,16 @@ def compare(
     `PLOT_AFTER_SECONDS`), and an interruption (``KeyboardInterrupt``) draws the figures of the
     finished methods before it propagates. ``resume=True`` continues an earlier run of the same
     settings in ``out``, running only the (seed, method) results it lacks.
+
+    ``trainings`` (`comparisons.trainings.TrainingStore`; default: the store of an enclosing
+    `comparisons.trainings.sharing` block, else none) shares trainings with other runs on the
+    same data: a model trained there before is loaded instead of trained (its
+    ``shared_training`` names the run it came from), and what this run trains is kept there.
+    The numbers are those of a run without it.
     """
     with chosen(executor, jobs, threads) as ex:
         run = CompareRun(system, method_names, train_size, y0, yf, seeds, preset, out, progress, data_transform, plots,
-                         budget, resume, ex)
+                         budget, resume, ex, trainings=trainings)
         try:
             if ex.inline:
                 run.run_inline()
@@ -751,8 +768,9 @@ def run_compares(runs: list[CompareRun], executor: Executor, progress: Callable[
                 here.append((run, seed, data, [n for n in todo if n not in shipped]))
             announce = f"[{run.system.name} seed {seed}]" if run.progress and not executor.remote else None
             for group in _groups(run.system, shipped, run.preset, seed, run.here):
+                store = run.trainings if not executor.remote else None  # a store is a folder of this machine
                 args = (run.system, group, data, run.y0, run.yf, run.preset, seed, announce, run.budget,
-                        {n: extras[n] for n in group if n in extras})
+                        {n: extras[n] for n in group if n in extras}, store, run.origin)
                 label = f"{run.label} seed {seed}: {', '.join(group)}"
                 tasks.append((methods[group[0]].family != "diffusion", Task((i, seed, tuple(group)), _run_group, args, label)))
     with contextlib.closing(executor.run([t for _, t in sorted(tasks, key=lambda p: p[0])], progress)) as outcomes:
@@ -791,13 +809,15 @@ def _groups(system: dynamics.ControlSystem, names: list[str], preset: str, seed:
 
 def _run_group(system: dynamics.ControlSystem, names: list[str], data: dynamics.Trajectories, y0: np.ndarray,
                yf: np.ndarray, preset: str, seed: int, announce: str | None,
-               budget: dict[str, Any] | None = None, extras: dict[str, registry.Factory] | None = None) -> list[MethodResult]:
-    """A task: the methods of one group in order, sharing their training; ``extras`` are
-    run-time registrations (name -> factory) to repeat in this worker first."""
+               budget: dict[str, Any] | None = None, extras: dict[str, registry.Factory] | None = None,
+               trainings: TrainingStore | None = None, origin: str = "") -> list[MethodResult]:
+    """A task: the methods of one group in order, sharing their training (through
+    ``trainings``, a `TrainingStore`, when given; ``origin`` names the run in what it saves);
+    ``extras`` are run-time registrations (name -> factory) to repeat in this worker first."""
     for name, factory in (extras or {}).items():
         if registry.lookup(name) is None:
             registry.register(name, factory)
-    trained: dict[str, tuple[Any, float, str, int]] = {}
+    trained = trainings.trainings(system, data, origin) if trainings is not None else {}
     out = []
     for name in names:
         if announce is not None:

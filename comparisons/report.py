@@ -29,6 +29,17 @@ or as tasks on an executor (``--executor ray``; `report`): the numbers are the s
 unit's record names the node it ran on, and the page's per-unit table shows it. A unit that
 fails is named on the page instead of shown, and ``--resume`` runs it.
 
+**Shared trainings.** Units train some of the same models on the same data: the kuramoto
+main table's ``sedc`` is also the noise study's σ = 0, DMD γ's γ = 1, the sweep's 100 % and
+the additions' last row. The report keeps every diffusion training in ``<out>/.trainings/``
+(`comparisons.trainings.TrainingStore`, keyed by the training's fields, the data, the code
+version, the machine and the torch threads) and a unit that would train the same model again
+loads it instead; its table marks the row ``*`` (trained once and shared) and names the unit
+it came from, with that unit's training seconds. The numbers are those of training again
+(the key holds everything that makes a training repeat bit for bit); a unit's minutes then
+leave out the trainings it took from another. ``share_trainings=False``
+(``--no-shared-trainings``) trains every model in its unit.
+
 **Budget.** The main comparison runs SEDC as published and the methods of the paper's main
 table as published, their closed-loop executions, then the toolkit's planner (`sedc` and the
 ``-toolkit`` peers), the learned-model MPC, the NMPC and the oracle (`MAIN_METHODS`;
@@ -66,6 +77,7 @@ from . import experiments, paper, readings, robustness
 from . import methods as registry
 from .executors import Executor, LocalExecutor, Task, describe_exception, machine_name, node_name
 from .harness import compare, fmt, load_controls, markdown_table, write_json, write_text
+from .trainings import TrainingStore, sharing
 
 SECTIONS = ("main", "additions", "sweep", "ablate", "dmd-gamma", "dmd-order", "rank-deficient", "nonaffine", "noise", "linear-check",
             "robustness", "jellyfish")
@@ -112,14 +124,17 @@ LEFT_OUT: dict[str, dict[str, tuple[str, ...]]] = {"cpu": {"jellyfish": ("sedc-p
 #: At preset cpu one SEDC model with GSF takes from minutes (kuramoto) to most of an hour
 #: (burgers) on one core (the README's `python bench/sedc.py` figures); the main table trains seven learned methods
 #: and the ablation seven models per system (``sedc-no-gsf`` takes ``sedc``'s weights from
-#: before GSF). Every unit runs on one of these budgets: the kuramoto main table on
-#: ``REDUCED`` like every other kuramoto table (its SEDC is then the same model as the noise
-#: study's σ = 0 and DMD γ's γ = 1), and linear-check on ``LINEAR`` (``REDUCED``'s steps,
-#: with the preset's three GSF rounds that its round-by-round table is about).
-#: ``REDUCED`` (kuramoto, swing39, the oscillators, rank_deficient and nonaffine_mimo): 1000 diffusion and 1200 inverse steps,
+#: before GSF). The kuramoto units (its main table, additions, ablation, noise study, DMD γ
+#: and the sweep) run at the preset itself, kuramoto's own budget of preset cpu (1000
+#: diffusion and 500 inverse steps, three GSF rounds of 200 plans and at most 100 fine-tuning
+#: steps, `sedc.SYSTEM_BUDGETS`), so that their SEDC is one model, trained once and shared
+#: (`comparisons.trainings`): the main table's ``sedc`` is the noise study's σ = 0, DMD γ's
+#: γ = 1, the sweep's and the ablation's 100 % and the additions' last row. Every other unit
+#: runs on one of these budgets, linear-check on ``LINEAR`` (``REDUCED``'s steps, with the
+#: preset's three GSF rounds that its round-by-round table is about).
+#: ``REDUCED`` (swing39, the oscillators, rank_deficient and nonaffine_mimo): 1000 diffusion and 1200 inverse steps,
 #: one GSF round of 100 plans and at most 200 fine-tuning steps, instead of the preset's 2500,
-#: 3000, three rounds of 300 and 400 (kuramoto's own: 1000, 500, three rounds of 200 and 100,
-#: `sedc.SYSTEM_BUDGETS`). ``LEAN`` (pendulum and burgers, whose horizon of 128 steps and
+#: 3000, three rounds of 300 and 400. ``LEAN`` (pendulum and burgers, whose horizon of 128 steps and
 #: 128-cell state make each step 4-6× dearer): 600 / 800 steps, one GSF round of 50 plans
 #: and 100 fine-tuning steps.
 REDUCED: dict[str, Any] = {"train_steps": 1000, "inverse_steps": 1200, "gsf_rounds": 1, "gsf_samples": 100, "gsf_max_steps": 200}
@@ -131,11 +146,10 @@ LINEAR: dict[str, Any] = {"train_steps": 1000, "inverse_steps": 1200, "gsf_sampl
 JELLY: dict[str, Any] = {"train_steps": 400, "inverse_steps": 600, "gsf_rounds": 1, "gsf_samples": 32, "gsf_max_steps": 60}
 BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
     "cpu": {
-        **{u: REDUCED for u in ("main-kuramoto", "main-swing39", "sweep", "dmd-gamma", "dmd-order", "ablate-kuramoto",
-                               "noise-kuramoto", "rank-deficient", "nonaffine")},
+        **{u: REDUCED for u in ("main-swing39", "dmd-order", "rank-deficient", "nonaffine")},
         "linear-check": LINEAR,
         **{u: LEAN for u in ("main-pendulum", "main-burgers", "ablate-pendulum", "ablate-burgers", "noise-burgers")},
-        **{f"additions-{n}": REDUCED for n in ("kuramoto", "swing39")},
+        "additions-swing39": REDUCED,
         **{f"additions-{n}": LEAN for n in ("pendulum", "burgers")},
         "jellyfish": JELLY,
         "jellyfish-published": JELLY,
@@ -143,10 +157,12 @@ BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
 }
 #: Source folders whose files enter `code_version` (the report's own text and the paper's
 #: numbers do not change a measured figure and are left out; nor does where the work runs,
-#: `comparisons.executors`, whose executors the tests hold to the same numbers).
+#: `comparisons.executors`, whose executors the tests hold to the same numbers, nor whether a
+#: training is loaded from `comparisons.trainings`' store, which the tests hold to the numbers
+#: of training again).
 _CODE_PACKAGES = ("dynamics", "sedc", "classical", "comparisons")
 _PRESENTATION = {"comparisons/report.py", "comparisons/paper.py", "comparisons/cli.py", "comparisons/__main__.py", "comparisons/plots.py",
-                 "comparisons/executors.py", "comparisons/readings.py"}
+                 "comparisons/executors.py", "comparisons/readings.py", "comparisons/trainings.py"}
 #: Folders of prose whose files never change a number (the readings).
 _PRESENTATION_FOLDERS = ("comparisons/readings/",)
 
@@ -219,6 +235,7 @@ class Context:
     progress: Callable[[str], None] | None
     device: str | None = None
     resume: bool = False
+    trainings: TrainingStore | None = None
 
     def tasks(self, unit: str) -> int:
         """Tasks of ``unit``: the budget's (`TASKS`) if it names one below ``n_tasks``, else ``n_tasks``."""
@@ -1108,7 +1125,8 @@ def _run_unit(unit: Unit, ctx: Context, settings: dict[str, Any], version: str) 
     folder is put back, so the page's folder and record still agree, and the interrupted run
     is kept in ``ctx.out/.<unit>.partial``. If the process was killed outright, the next run
     of the unit finds the partial run by its `STARTED` file, keeps it the same way and uses
-    the aside folder as the earlier run.
+    the aside folder as the earlier run. The unit's comparisons share trainings through
+    ``ctx.trainings`` (`comparisons.trainings.sharing`).
 
     A `Unit.resumable` unit continues a partial run started with the same `_started` (unit,
     settings, `code_version`, machine): the (seed, method) results it finished are kept and
@@ -1140,7 +1158,8 @@ def _run_unit(unit: Unit, ctx: Context, settings: dict[str, Any], version: str) 
     write_json(folder / STARTED, {**started, "since": time.time(), "earlier_seconds": earlier})
     start = time.perf_counter()
     try:
-        data = unit.run(replace(ctx, resume=resume))
+        with sharing(ctx.trainings):
+            data = unit.run(replace(ctx, resume=resume))
         rec = {"unit": unit.name, "settings": settings, "code_version": version, "seconds": time.perf_counter() - start,
                **({"earlier_seconds": earlier} if resume else {}),
                "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "node": node_name(),
@@ -1160,10 +1179,12 @@ def _run_unit(unit: Unit, ctx: Context, settings: dict[str, Any], version: str) 
 
 
 def _run_unit_worker(name: str, out: str, preset: str, seeds: list[int], n_tasks: int, jobs: int, threads: int,
-                     settings: dict[str, Any], version: str, verbose: bool, device: str | None = None) -> dict[str, Any]:
+                     settings: dict[str, Any], version: str, verbose: bool, device: str | None = None,
+                     trainings: TrainingStore | None = None) -> dict[str, Any]:
     """`_run_unit` as a task of `report`'s executor (units are closures: the worker looks its
     unit up by name)."""
-    ctx = Context(Path(out), preset, seeds, n_tasks, jobs, threads, stderr_progress if verbose else None, device)
+    ctx = Context(Path(out), preset, seeds, n_tasks, jobs, threads, stderr_progress if verbose else None, device,
+                  trainings=trainings)
     return _run_unit(select_units((), (name,))[0], ctx, settings, version)
 
 
@@ -1204,7 +1225,7 @@ class ReportIncomplete(RuntimeError):
 def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
            sections: tuple[str, ...] | None = None, progress: Callable[[str], None] | None = print, jobs: int = 1,
            threads: int = 1, resume: bool = False, units_at_once: int = 1, executor: Executor | None = None,
-           device: str | None = None, units: tuple[str, ...] = ()) -> Path:
+           device: str | None = None, units: tuple[str, ...] = (), share_trainings: bool = True) -> Path:
     """Run the units of ``sections`` and ``units`` (`select_units`; ``sections=None`` is every
     section, or none when ``units`` names some) into ``out`` and write the page; returns its path.
 
@@ -1226,7 +1247,11 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
 
     A unit that fails (its task raised, or its worker died on every try) is left out of the
     page, which says so; the others go on, and after the page is written `ReportIncomplete`
-    names the failed units (``resume=True`` then runs exactly those)."""
+    names the failed units (``resume=True`` then runs exactly those).
+
+    ``share_trainings``: units on this machine share the diffusion trainings they have in
+    common through ``out/.trainings/`` (the module docstring); a unit shipped to another
+    machine trains its own."""
     if isinstance(units_at_once, bool) or not isinstance(units_at_once, int) or units_at_once < 1:
         raise ValueError(f"units_at_once must be a positive int; got {units_at_once!r}")
     if executor is not None and units_at_once > 1:
@@ -1239,8 +1264,9 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
         shutil.rmtree(out)
     (out / "units").mkdir(parents=True, exist_ok=True)
     n_tasks = n_tasks or experiments.TASKS[preset]
-    ctx = Context(out, preset, list(seeds), n_tasks, jobs, threads, progress, device)
     version = code_version()
+    store = TrainingStore(out / ".trainings", version) if share_trainings else None
+    ctx = Context(out, preset, list(seeds), n_tasks, jobs, threads, progress, device, trainings=store)
     records: dict[str, dict[str, Any]] = {}
     failed: dict[str, str] = {}
     pending: list[tuple[Unit, dict[str, Any]]] = []
@@ -1267,7 +1293,7 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
                                                       progress is not None, device), f"report {u.name}") for u, st in pending]
         else:
             tasks = [Task(u.name, _run_unit_worker, (u.name, str(out), preset, list(seeds), n_tasks, jobs, threads, st, version,
-                                                     progress is not None, device), f"report {u.name}",
+                                                     progress is not None, device, store), f"report {u.name}",
                           "memory" if u.name in MEMORY_HEAVY else None) for u, st in pending]
         with contextlib.closing(ex.run(tasks, progress)) as outcomes:
             for o in outcomes:

@@ -463,6 +463,33 @@ def test_report_verdicts_pair_like_with_like_and_test_each_beat(tmp_path) -> Non
     assert "SEDC did not run (failed: x)" in rep.verdicts({"kuramoto": {"methods": ms}})
 
 
+def test_report_units_share_their_common_trainings_with_the_same_numbers(tmp_path) -> None:
+    """DMD γ's γ = 1 and the noise study's σ = 0 train the same ``sedc`` on the same data: the
+    report trains it once (the later unit's row names the earlier unit's run and takes its
+    seconds), with the numbers of a report that trains every model in its unit."""
+    from comparisons import report as rep
+
+    units = ("noise-kuramoto", "dmd-gamma")
+    shared = rep.report(tmp_path / "shared", preset="smoke", n_tasks=2, units=units, progress=None)
+    alone = rep.report(tmp_path / "alone", preset="smoke", n_tasks=2, units=units, progress=None, share_trainings=False)
+    assert not (tmp_path / "alone" / ".trainings").exists()
+    rows = {}
+    for where in ("shared", "alone"):
+        noise = json.loads((tmp_path / where / "units" / "noise-kuramoto.json").read_text())["data"]["rows"]["sigma=0"]
+        gamma = json.loads((tmp_path / where / "units" / "dmd-gamma.json").read_text())["data"]["rows"]["gamma=1"]
+        rows[where] = noise["methods"]["sedc"], gamma["methods"]["sedc"]
+    (n_shared, g_shared), (n_alone, g_alone) = rows["shared"], rows["alone"]
+    # the page's order runs dmd-gamma first (SECTIONS)
+    assert n_shared["shared_training"] == "sedc of dmd-gamma/gamma=1" and "shared_training" not in g_shared
+    assert g_shared["train_seconds"] == n_shared["train_seconds"]
+    assert "shared_training" not in g_alone and "shared_training" not in n_alone
+    for a, b in ((n_shared, n_alone), (g_shared, g_alone)):
+        assert (a["target_loss"], a["energy"]) == (b["target_loss"], b["energy"])
+    assert "trained once and shared: sedc uses the weights of sedc of dmd-gamma/gamma=1" in (
+        tmp_path / "shared" / "noise-kuramoto" / "sigma=0" / "results.md").read_text()
+    assert shared.is_file() and alone.is_file()
+
+
 @pytest.mark.slow
 def test_full_report_on_smoke(tmp_path) -> None:
     _run(["report", "--preset", "smoke", "--tasks", "2", "--out", str(tmp_path / "r")])

@@ -192,6 +192,58 @@ def test_no_gsf_takes_sedc_weights_from_before_gsf() -> None:
         SEDC(system, preset="smoke").initial_copy()
 
 
+def test_a_training_store_shares_trainings_between_runs_with_the_same_numbers(tmp_path) -> None:
+    """`TrainingStore`: a second run on the same data loads what the first trained (in this
+    process and in spawned workers) and gets its controls bit for bit, naming the run it came
+    from and that run's training seconds; a ``sedc-no-gsf`` alone starts from the stored
+    round-0 copy; another version, other data or a damaged entry trains afresh, with the
+    numbers of a run without the store."""
+    from comparisons.trainings import TrainingStore, data_digest, sharing
+
+    budget = {"gsf_max_steps": 40, "gsf_patience": 5}
+    system = dynamics.make("rank_deficient")
+    y0, yf = system.tasks(3, seed=0)
+    names = ["sedc", "sedc-cl", "rdm"]
+    plain = harness.compare(system, names, 40, y0, yf, preset="smoke", progress=None, budget=budget)
+    store = TrainingStore(tmp_path / ".trainings", "v1")
+    first = harness.compare(system, names, 40, y0, yf, preset="smoke", progress=None, budget=budget, out=tmp_path / "first",
+                            plots=False, trainings=store)
+    entries = sorted(p.name for p in store.folder.iterdir())
+    assert len(entries) == 4 and not [e for e in entries if e.startswith(".tmp-")]  # sedc, its round 0, rdm, its round 0
+    for jobs in (1, 2):
+        with sharing(store):
+            again = harness.compare(system, names, 40, y0, yf, preset="smoke", progress=None, budget=budget,
+                                    out=tmp_path / f"again{jobs}", plots=False, jobs=jobs, threads=1)
+        for name in names:
+            a, b = first.results[name][0], again.results[name][0]
+            np.testing.assert_array_equal(a.u, plain.results[name][0].u)
+            np.testing.assert_array_equal(b.u, a.u)
+            np.testing.assert_array_equal(b.target_loss, a.target_loss)
+            assert b.info["shared_training"] == f"{'sedc' if name == 'sedc-cl' else name} of first"
+            assert b.train_seconds == pytest.approx(a.train_seconds)
+        assert again.summary["methods"]["rdm"]["shared_training"] == "rdm of first"
+    no_gsf = harness.compare(system, ["sedc-no-gsf"], 40, y0, yf, preset="smoke", progress=None, budget=budget, trainings=store)
+    alone = harness.compare(system, ["sedc-no-gsf"], 40, y0, yf, preset="smoke", progress=None, budget=budget)
+    assert no_gsf.results["sedc-no-gsf"][0].info["shared_training"] == "sedc before its GSF rounds of first"
+    np.testing.assert_array_equal(no_gsf.results["sedc-no-gsf"][0].u, alone.results["sedc-no-gsf"][0].u)
+    # another code version, other data, a damaged entry: trained afresh, the same numbers as without a store
+    other = harness.compare(system, ["sedc"], 40, y0, yf, preset="smoke", progress=None, budget=budget,
+                            trainings=TrainingStore(store.folder, "v2"))
+    assert "shared_training" not in other.results["sedc"][0].info
+    np.testing.assert_array_equal(other.results["sedc"][0].u, plain.results["sedc"][0].u)
+    data = system.dataset(40, seed=0)
+    assert data_digest(data) == data_digest(system.dataset(40, seed=0)) != data_digest(system.dataset(41, seed=0))
+    more = harness.compare(system, ["sedc"], 41, y0, yf, preset="smoke", progress=None, budget=budget, trainings=store)
+    assert "shared_training" not in more.results["sedc"][0].info
+    for entry in store.folder.iterdir():
+        (entry / "model" / "model.safetensors").write_bytes(b"damaged")
+    damaged = harness.compare(system, ["sedc"], 40, y0, yf, preset="smoke", progress=None, budget=budget, trainings=store)
+    assert damaged.results["sedc"][0].ok and "shared_training" not in damaged.results["sedc"][0].info
+    np.testing.assert_array_equal(damaged.results["sedc"][0].u, plain.results["sedc"][0].u)
+    with pytest.raises(ValueError, match="TrainingStore needs a non-empty version string"):
+        TrainingStore(tmp_path, "")
+
+
 # ---------------------------------------------------------------------- what a learned method may know
 #: Learned methods: every diffusion method by name, and the classical ones that learn from data.
 LEARNED = [*__import__("sedc").names(), "sedc-paper+inverse+guidance", "learned-mpc", "bc", "bppo"]
