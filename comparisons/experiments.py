@@ -29,8 +29,9 @@ import dynamics
 
 from . import methods as registry
 from .executors import Executor, Task, chosen
-from .harness import CompareRun, check_out, compare, fmt, load_controls, run_compares, write_json, write_text
+from .harness import CompareRun, check_out, compare, load_controls, run_compares, write_json, write_text
 from .plots import bar_plot, line_plot, save_figure
+from .tables import additions_markdown, grid_markdown, linear_check_markdown, score_cell  # noqa: F401 (re-exported)
 
 PAPER_SIZE = 20_000
 FULL_SIZES = {"smoke": 100, "cpu": 5_000}
@@ -141,36 +142,6 @@ def _remove_stale_rows(out: Path, labels: set[str]) -> None:
         ours = folder.resolve().parent == out.resolve() and folder.is_dir()
         if label not in labels and ours and ((folder / "run.json").exists() or (folder / "results.json").exists()):
             shutil.rmtree(folder)
-
-
-def grid_markdown(table: dict[str, Any]) -> str:
-    """A table with one line per row and one column per method (target loss / energy)."""
-    methods: list[str] = []
-    for row in table["rows"].values():
-        methods += [m for m in row["methods"] if m not in methods]
-    lines = [
-        f"### {table['experiment']}",
-        "",
-        f"Command: `{table['command']}` — preset {table['preset']}, seeds {table['seeds']}, {table['n_tasks']} tasks per row.",
-        "Cells: mean target loss ± SE / mean energy.",
-        "",
-        "| row | train size | " + " | ".join(methods) + " |",
-        "|---|---|" + "---|" * len(methods),
-    ]
-    for label, row in table["rows"].items():
-        cells = [score_cell(row["methods"].get(m)) for m in methods]
-        lines.append(f"| {label} | {row['train_size']} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def score_cell(s: dict[str, Any] | None) -> str:
-    """A grid cell: ``target loss ± SE / energy``, the status sentence (60 characters) of a
-    method that failed, or '' for a method that did not run."""
-    if s is None:
-        return ""
-    if s["status"] != "ok":
-        return s["status"][:60]
-    return f"{fmt(s['target_loss'], s['target_loss_se'])} / {s['energy']:.3g}"
 
 
 def _metric(table: dict[str, Any], label: str, method: str, key: str = "target_loss") -> float | None:
@@ -449,31 +420,6 @@ def linear_check(system: dynamics.LinearSystem, out: Path, command: str, preset:
     return table
 
 
-def linear_check_markdown(table: dict[str, Any]) -> str:
-    """Per variant and GSF round: first what the model learned (sampled without guidance: J/J*,
-    relative control error against the analytic minimum-energy control, target loss), then the
-    same with the configured guidance, labelled as such."""
-    lines = [
-        f"### linear-check on {table['system']}",
-        "",
-        f"Command: `{table['command']}` — preset {table['preset']}, seed {table['seed']}, {table['n_tasks']} tasks, "
-        f"{table['train_size']} training trajectories. Minimum-energy J* (mean): {table['min_energy']['energy']:.4g}.",
-        "",
-        "Learned (λ = 0: the model's own distribution, which GSF fine-tunes) and guided (the method's configured "
-        "guidance; for `sedc` it includes the final descent steps on the constraint-projected plan, which reach J* "
-        "by optimisation, not by learning):",
-        "",
-        "| variant | GSF round | learned J/J* | learned ‖u − u*‖/‖u*‖ | learned target loss | guided J/J* | guided ‖u − u*‖/‖u*‖ | guided target loss |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for v, rec in table["variants"].items():
-        for r in rec["rounds"]:
-            lines.append(f"| {v} | {r['round']} | {r['J_over_Jstar_unguided']:.4f} | {r['relative_control_error_unguided']:.3g} | "
-                         f"{r['target_loss_unguided']:.3g} | {r['J_over_Jstar']:.4f} | {r['relative_control_error']:.3g} | "
-                         f"{r['target_loss']:.3g} |")
-    return "\n".join(lines) + "\n"
-
-
 def addition_steps() -> list[tuple[str, str]]:
     """The additions experiment's rows: ``(label, method)`` from ``sedc-paper`` adding one of
     `sedc.ADDITIONS` at a time, cumulatively, up to ``sedc`` (the last row, whose config is
@@ -522,34 +468,3 @@ def additions(system: dynamics.ControlSystem, out: Path, command: str, preset: s
         series["energy / J*"] = [table["rows"][k]["energy"] / j_star if table["rows"][k]["status"] == "ok" else np.nan for k in labels]
     bar_plot(out / "additions.png", labels, series, f"{system.name}: sedc-paper plus one addition at a time", "mean (log scale)")
     return table
-
-
-def additions_markdown(table: dict[str, Any]) -> str:
-    """Row per addition: method, target loss, energy, energy / J* (the oracle's), parameters,
-    simulated trajectories, train and plan seconds, status."""
-    oracle = table.get("oracle") or {}
-    j_star = oracle.get("energy") if oracle.get("status") == "ok" else None
-    lines = [
-        f"### additions on {table['system']}",
-        "",
-        f"Command: `{table['command']}` — preset {table['preset']}, seeds {table['seeds']}, {table['n_tasks']} tasks, "
-        f"{table['train_size']} training trajectories, open loop. Each row adds one of the toolkit's additions to the "
-        "row above (`sedc.methods`); the last row is `sedc`.",
-        "",
-        "| row | method | target loss | energy | energy / J* | parameters | simulated | train s | plan s | status |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for label, s in table["rows"].items():
-        ratio = f"{s['energy'] / j_star:.3g}" if j_star and s["status"] == "ok" else "—"
-        params = f"{s['parameters']:,}" if s.get("parameters") is not None else "—"
-        lines.append(f"| {label} | `{s['method']}` | {fmt(s['target_loss'], s['target_loss_se'])} | {fmt(s['energy'], s['energy_se'])} | "
-                     f"{ratio} | {params} | {s.get('simulated_trajectories', '—')} | {s['train_seconds']:.1f}"
-                     f"{'*' if s.get('shared_training') else ''} | {s['plan_seconds']:.2f} | {s['status']} |")
-    if j_star:
-        lines += ["", f"J*: the true-model optimum's mean energy on the same tasks (`oracle`, target loss "
-                      f"{oracle['target_loss']:.3g}): {j_star:.4g}."]
-    shared = {k: s["shared_training"] for k, s in table["rows"].items() if s.get("shared_training")}
-    if shared:
-        lines += ["", "\\* initial training shared: " + "; ".join(f"{k} starts from the weights of {d}" for k, d in shared.items())
-                  + " (same initial training, own GSF rounds)."]
-    return "\n".join(lines) + "\n"

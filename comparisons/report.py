@@ -30,8 +30,8 @@ unit's record names the node it ran on, and the page's per-unit table shows it. 
 fails is named on the page instead of shown, and ``--resume`` runs it.
 
 **Shared trainings.** Units train some of the same models on the same data: the kuramoto
-main table's ``sedc`` is also the noise study's σ = 0, DMD γ's γ = 1, the sweep's 100 % and
-the additions' last row. The report keeps every diffusion training in ``<out>/.trainings/``
+main table's ``sedc`` is also the noise study's σ = 0, DMD γ's γ = 1 and the additions' last
+row (2000 trajectories), the sweep's 10 % and 100 % rows are the ablation's (500 and 5000). The report keeps every diffusion training in ``<out>/.trainings/``
 (`comparisons.trainings.TrainingStore`, keyed by the training's fields, the data, the code
 version, the machine and the torch threads) and a unit that would train the same model again
 loads it instead; its table marks the row ``*`` (trained once and shared) and names the unit
@@ -129,7 +129,9 @@ LEFT_OUT: dict[str, dict[str, tuple[str, ...]]] = {"cpu": {"jellyfish": ("sedc-p
 #: diffusion and 500 inverse steps, three GSF rounds of 200 plans and at most 100 fine-tuning
 #: steps, `sedc.SYSTEM_BUDGETS`), so that their SEDC is one model, trained once and shared
 #: (`comparisons.trainings`): the main table's ``sedc`` is the noise study's σ = 0, DMD γ's
-#: γ = 1, the sweep's and the ablation's 100 % and the additions' last row. Every other unit
+#: γ = 1 and the additions' last row, its ``sedc-paper`` the additions' first; the sweep's
+#: 10 % and 100 % rows are the ablation's full SEDC (500 and 5000 trajectories, where the
+#: other tables train on 2000). Every other unit
 #: runs on one of these budgets, linear-check on ``LINEAR`` (``REDUCED``'s steps, with the
 #: preset's three GSF rounds that its round-by-round table is about).
 #: ``REDUCED`` (swing39, the oscillators, rank_deficient and nonaffine_mimo): 1000 diffusion and 1200 inverse steps,
@@ -159,10 +161,11 @@ BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
 #: numbers do not change a measured figure and are left out; nor does where the work runs,
 #: `comparisons.executors`, whose executors the tests hold to the same numbers, nor whether a
 #: training is loaded from `comparisons.trainings`' store, which the tests hold to the numbers
-#: of training again).
+#: of training again, nor how `comparisons.tables` words a table).
 _CODE_PACKAGES = ("dynamics", "sedc", "classical", "comparisons")
 _PRESENTATION = {"comparisons/report.py", "comparisons/paper.py", "comparisons/cli.py", "comparisons/__main__.py", "comparisons/plots.py",
-                 "comparisons/executors.py", "comparisons/readings.py", "comparisons/trainings.py"}
+                 "comparisons/executors.py", "comparisons/readings.py", "comparisons/trainings.py",
+                 "comparisons/tables.py"}
 #: Folders of prose whose files never change a number (the readings).
 _PRESENTATION_FOLDERS = ("comparisons/readings/",)
 

@@ -490,6 +490,28 @@ def test_report_units_share_their_common_trainings_with_the_same_numbers(tmp_pat
     assert shared.is_file() and alone.is_file()
 
 
+
+def test_additions_table_tells_a_whole_shared_training_from_an_initial_one() -> None:
+    """The additions footnote: a row that starts from another's round-0 weights runs its own
+    GSF rounds; a row that took a whole training (from another unit, `comparisons.trainings`)
+    did not, and the footnote says which is which."""
+    from comparisons import tables
+
+    row = {"target_loss": 1e-3, "target_loss_se": 1e-4, "energy": 2.0, "energy_se": 0.1, "parameters": 10,
+           "simulated_trajectories": 0, "train_seconds": 1.0, "plan_seconds": 0.1, "status": "ok"}
+    table = {"system": "kuramoto", "command": "c", "preset": "cpu", "seeds": [0], "n_tasks": 2, "train_size": 20,
+             "oracle": None, "rows": {"sedc-paper": {**row, "method": "sedc-paper", "shared_training": "sedc-paper of main-kuramoto"},
+                                      "+ inverse": {**row, "method": "sedc-paper+inverse"},
+                                      "+ guidance": {**row, "method": "sedc-paper+inverse+guidance",
+                                                     "shared_training": "sedc-paper+inverse before its GSF rounds"}}}
+    text = tables.additions_markdown(table)
+    assert ("\\* initial training shared: + guidance starts from the weights of sedc-paper+inverse before its GSF rounds "
+            "(same initial training, own GSF rounds).") in text
+    assert "\\* trained once and shared: sedc-paper takes the weights of sedc-paper of main-kuramoto (the same training" in text
+    assert "sedc-paper starts from" not in text
+    plain = tables.additions_markdown({**table, "rows": {"+ inverse": table["rows"]["+ inverse"]}})
+    assert "shared" not in plain
+
 @pytest.mark.slow
 def test_full_report_on_smoke(tmp_path) -> None:
     _run(["report", "--preset", "smoke", "--tasks", "2", "--out", str(tmp_path / "r")])
