@@ -67,10 +67,13 @@ def events(units: list[report.Unit], preset: str, n_tasks: int) -> list[tuple[st
             ctx = report.Context(Path(tmp), preset, [0], n_tasks, 1, 1, None)
             for unit in units:
                 current["unit"] = unit.name
+                before = len(out)
                 try:
                     unit.run(ctx)
-                except Exception:  # noqa: BLE001 - a unit's own tables need scores; its methods are built by then
-                    pass
+                except Exception as exc:  # noqa: BLE001 - a unit's own tables need scores; its methods are built by then
+                    if len(out) == before:  # it stopped before building any diffusion method: say so, do not count it as 0
+                        print(f"{unit.name}: stopped before any diffusion method was built: {type(exc).__name__}: {exc}",
+                              file=sys.stderr)
     finally:
         harness.run_method = original
     return out
