@@ -14,7 +14,9 @@ the unit's diffusion methods
 * start from a round-0 copy and run only their own GSF rounds (``round 0``),
 
 and the page's totals: the trainings a report runs with the store, and without it (each
-unit on its own). The linear check and the robustness studies train outside
+unit on its own). It names the earlier units each unit takes from, and every such pair
+that `comparisons.report.TRAINING_GROUPS` does not put in one group (units of two groups may
+run side by side and then both train what they share). The linear check and the robustness studies train outside
 `harness.run_method` and are left out (they share nothing); so are the jellyfish units by
 default, whose training sets take hours to simulate (``--units`` names any units).
 
@@ -79,26 +81,34 @@ def events(units: list[report.Unit], preset: str, n_tasks: int) -> list[tuple[st
     return out
 
 
-def count(evs: list[tuple[str, tuple[str, str], tuple[str, str] | None]], across: bool) -> dict[str, dict[str, int]]:
+def count(evs: list[tuple[str, tuple[str, str], tuple[str, str] | None]], across: bool
+          ) -> tuple[dict[str, dict[str, int]], dict[str, set[str]]]:
     """Per unit: ``new``, ``in unit``, ``from unit`` and ``round 0`` (the module docstring),
-    sharing across units (``across``: the report with its store) or only inside each."""
+    sharing across units (``across``: the report with its store) or only inside each; and
+    per unit the earlier units it takes a training or a round-0 copy from."""
     page: dict[tuple[str, str], str] = {}  # (key, digest) -> the unit that trained it first
     own: dict[str, dict[tuple[str, str], str]] = {}  # the same, each unit on its own
     rows: dict[str, dict[str, int]] = {}
+    donors: dict[str, set[str]] = {}
     for unit, full, initial in evs:
         row = rows.setdefault(unit, {"new": 0, "in unit": 0, "from unit": 0, "round 0": 0})
+        took = donors.setdefault(unit, set())
         seen = page if across else own.setdefault(unit, {})
         if full in seen:
             row["in unit" if seen[full] == unit else "from unit"] += 1
+            took.add(seen[full])
         elif initial is not None and initial in seen:
             row["round 0"] += 1
+            took.add(seen[initial])
             seen[full] = unit
         else:
             row["new"] += 1
             seen[full] = unit
             if initial is not None:
                 seen.setdefault(initial, unit)
-    return rows
+    for unit, took in donors.items():
+        took.discard(unit)
+    return rows, donors
 
 
 def main() -> None:
@@ -111,16 +121,21 @@ def main() -> None:
     names = tuple(x for x in args.units.split(",") if x)
     units = report.select_units((), names) if names else [u for u in report.UNITS if u.name not in SKIPPED]
     evs = events(units, args.preset, args.tasks)
-    shared, alone = count(evs, across=True), count(evs, across=False)
-    print("| unit | budget | new | in unit | from unit | round 0 | new without the store |")
-    print("|---|---|---|---|---|---|---|")
+    (shared, donors), (alone, _) = count(evs, across=True), count(evs, across=False)
+    print("| unit | budget | new | in unit | from unit | round 0 | new without the store | takes from | group |")
+    print("|---|---|---|---|---|---|---|---|---|")
     ctx = report.Context(Path("."), args.preset, [0], args.tasks, 1, 1, None)
     for unit, r in shared.items():
         budget = "preset" if ctx.budget(unit) is None else "shortened"
-        print(f"| {unit} | {budget} | {r['new']} | {r['in unit']} | {r['from unit']} | {r['round 0']} | {alone[unit]['new']} |")
+        print(f"| {unit} | {budget} | {r['new']} | {r['in unit']} | {r['from unit']} | {r['round 0']} | {alone[unit]['new']} "
+              f"| {', '.join(sorted(donors[unit])) or '—'} | {report.unit_group(unit) or '—'} |")
     total = lambda rows, k: sum(r[k] for r in rows.values())  # noqa: E731
     print(f"\ntrainings from scratch: {total(shared, 'new')} with the store, {total(alone, 'new')} without it; "
           f"GSF rounds from a round-0 copy: {total(shared, 'round 0')} with it, {total(alone, 'round 0')} without")
+    # units of different groups may run side by side (report.unit_group) and then both train what they share
+    apart = sorted(f"{u} takes from {d}" for u, ds in donors.items() for d in ds
+                   if report.unit_group(u) is None or report.unit_group(u) != report.unit_group(d))
+    print("units that share a training across report.TRAINING_GROUPS: " + ("; ".join(apart) if apart else "none"))
 
 
 if __name__ == "__main__":

@@ -46,7 +46,7 @@ table as published, their closed-loop executions, then the toolkit's planner (`s
 `LEFT_OUT` moves three of the jellyfish's published forms to a unit of their own at preset
 cpu); SEDC's variants appear in the ablation and the additions. `TASKS` may give a unit fewer tasks than the preset's (the
 burgers oracle takes minutes per task), and `BUDGETS` shortens its diffusion methods' training
-(`REDUCED`, `LEAN`, `LINEAR`); the page names each unit's tasks and budget, and its command
+(`LEAN` for burgers, `JELLY` for the jellyfish); the page names each unit's tasks and budget, and its command
 reproduces them (``--budget FIELD=VALUE``). The page's per-unit table gives what each unit
 took where it last ran; the README says what the whole page took when it was last timed from
 an empty folder, and at which code version.
@@ -102,15 +102,15 @@ MAIN_METHODS = ("sedc-paper", "sedc-paper-cl", "decision-diffuser", "decision-di
 #: How the main table labels a method's form (`form_of`).
 FORMS = {"published": "as published", "baseline": "baseline", "toolkit": "toolkit planner", "learned-model": "learned model",
          "true-model": "true model"}
-#: Tasks per unit where a preset's default (`experiments.TASKS`) would not fit the report's budget
-#: (the burgers oracle takes minutes per task on one core: the main-burgers table's time per task).
-#: The LEAN ablations and noise study plan every model on 20 tasks (planning a burgers model
-#: takes seconds per task on one core, ten models a unit; the tables give each one's time).
-#: The jellyfish experiment plans on 20 tasks (the issue's count: each task's start is a
-#: simulated flow, and its reference, L-BFGS through the solver, takes minutes per task).
-TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 6, "ablate-burgers": 20, "noise-burgers": 20, "ablate-pendulum": 20,
-                                           "additions-burgers": 10, "additions-pendulum": 20, "jellyfish": 20,
-                                           "jellyfish-published": 20}}
+#: Tasks per unit where a preset's default (`experiments.TASKS`) would not fit the report's budget.
+#: Burgers alone gets fewer, for the oracle's cost: its IPOPT solve takes minutes per task on
+#: one core (the main-burgers table's time per task), and the LEAN ablation and noise study plan
+#: every model on 20 tasks (planning a burgers model takes seconds per task on one core, ten
+#: models a unit; the tables give each one's time). The jellyfish experiment plans on 20 tasks
+#: (the issue's count: each task's start is a simulated flow, and its reference, L-BFGS through
+#: the solver, takes minutes per task). Every other unit plans on the preset's 50.
+TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 6, "ablate-burgers": 20, "noise-burgers": 20,
+                                           "additions-burgers": 10, "jellyfish": 20, "jellyfish-published": 20}}
 #: Main-table methods a preset leaves out of a unit. On the jellyfish the published forms size
 #: their U-Nets {1, 2, 4} × D with D = 256 channels (`sedc.config.SIZE_CAP`), tens of times
 #: sedc's parameters and several times its training time per step (the README's jellyfish
@@ -120,39 +120,32 @@ TASKS: dict[str, dict[str, int]] = {"cpu": {"main-burgers": 6, "ablate-burgers":
 #: each unit fits one sitting.
 LEFT_OUT: dict[str, dict[str, tuple[str, ...]]] = {"cpu": {"jellyfish": ("sedc-paper", "adaptdiffuser", "diffphycon")}}
 #: Shorter training for the diffusion methods (`sedc.from_name`'s ``budget``: it replaces the
-#: preset's fields except where a method fixes them), so that the report fits a two-core machine.
-#: At preset cpu one SEDC model with GSF takes from minutes (kuramoto) to most of an hour
-#: (burgers) on one core (the README's `python bench/sedc.py` figures); the main table trains seven learned methods
-#: and the ablation seven models per system (``sedc-no-gsf`` takes ``sedc``'s weights from
-#: before GSF). The kuramoto units (its main table, additions, ablation, noise study, DMD γ
-#: and the sweep) run at the preset itself, kuramoto's own budget of preset cpu (1000
-#: diffusion and 500 inverse steps, three GSF rounds of 200 plans and at most 100 fine-tuning
-#: steps, `sedc.SYSTEM_BUDGETS`), so that their SEDC is one model, trained once and shared
-#: (`comparisons.trainings`): the main table's ``sedc`` is the noise study's σ = 0, DMD γ's
-#: γ = 1 and the additions' last row, its ``sedc-paper`` the additions' first; the sweep's
+#: preset's fields except where a method fixes them), where the preset's would not fit a sitting
+#: on a two-core machine. Every unit of kuramoto, the pendulum, swing39, the oscillators,
+#: rank_deficient, nonaffine_mimo and the linear check runs at the preset itself: the preset's
+#: budget, or the system's own budget of it where `sedc.SYSTEM_BUDGETS` gives one (kuramoto and
+#: the pendulum: 1000 diffusion and 500 inverse steps, three GSF rounds of 200 plans and at most
+#: 100 fine-tuning steps). Units that train the same model on the same data share it
+#: (`comparisons.trainings`): kuramoto's main-table ``sedc`` is the noise study's σ = 0, DMD
+#: γ's γ = 1 and the additions' last row, its ``sedc-paper`` the additions' first; the sweep's
 #: 10 % and 100 % rows are the ablation's full SEDC (500 and 5000 trajectories, where the
-#: other tables train on 2000). Every other unit
-#: runs on one of these budgets, linear-check on ``LINEAR`` (``REDUCED``'s steps, with the
-#: preset's three GSF rounds that its round-by-round table is about).
-#: ``REDUCED`` (swing39, the oscillators, rank_deficient and nonaffine_mimo): 1000 diffusion and 1200 inverse steps,
-#: one GSF round of 100 plans and at most 200 fine-tuning steps, instead of the preset's 2500,
-#: 3000, three rounds of 300 and 400. ``LEAN`` (pendulum and burgers, whose horizon of 128 steps and
-#: 128-cell state make each step 4-6× dearer): 600 / 800 steps, one GSF round of 50 plans
-#: and 100 fine-tuning steps.
-REDUCED: dict[str, Any] = {"train_steps": 1000, "inverse_steps": 1200, "gsf_rounds": 1, "gsf_samples": 100, "gsf_max_steps": 200}
+#: other tables train on 2000); the pendulum's and swing39's main tables likewise lend their
+#: models to their additions. Two systems keep shorter budgets, because at the preset one of
+#: their published forms alone trains for longer than a sitting on one core: burgers
+#: (``LEAN``: its 128-cell state makes each step 4-6× dearer than on the small systems, and
+#: the published forms are U-Nets of 16-127 M parameters, whose training seconds on ``LEAN``'s
+#: 600 steps, against the preset's 2500, the main-burgers table gives) and the jellyfish
+#: (``JELLY``). ``LEAN``: 600 diffusion and 800 inverse steps, one GSF round of 50 plans and at
+#: most 100 fine-tuning steps, instead of the preset's 2500, 3000, three rounds of 150
+#: (burgers' budget) and 400.
 LEAN: dict[str, Any] = {"train_steps": 600, "inverse_steps": 800, "gsf_rounds": 1, "gsf_samples": 50, "gsf_max_steps": 100}
-LINEAR: dict[str, Any] = {"train_steps": 1000, "inverse_steps": 1200, "gsf_samples": 100, "gsf_max_steps": 200}
 #: ``JELLY`` (the jellyfish: 3 073 observed channels, thirteen models, the published forms' U-Nets of
 #: 70-143 M parameters): 400 diffusion and 600 inverse steps, one GSF round of 32 plans and at
 #: most 60 fine-tuning steps.
 JELLY: dict[str, Any] = {"train_steps": 400, "inverse_steps": 600, "gsf_rounds": 1, "gsf_samples": 32, "gsf_max_steps": 60}
 BUDGETS: dict[str, dict[str, dict[str, Any]]] = {
     "cpu": {
-        **{u: REDUCED for u in ("main-swing39", "dmd-order", "rank-deficient", "nonaffine")},
-        "linear-check": LINEAR,
-        **{u: LEAN for u in ("main-pendulum", "main-burgers", "ablate-pendulum", "ablate-burgers", "noise-burgers")},
-        "additions-swing39": REDUCED,
-        **{f"additions-{n}": LEAN for n in ("pendulum", "burgers")},
+        **{u: LEAN for u in ("main-burgers", "ablate-burgers", "noise-burgers", "additions-burgers")},
         "jellyfish": JELLY,
         "jellyfish-published": JELLY,
     },
@@ -1070,6 +1063,30 @@ EXPECTED_MINUTES: dict[str, float] = {
 #: ``units_at_once > 1`` on this machine's executor they never run beside each other
 #: (`Task.group`); each still runs beside any other unit.
 MEMORY_HEAVY: frozenset[str] = frozenset({"jellyfish", "jellyfish-published"})
+#: Units that can train the same model on the same data (`comparisons.trainings`), by the
+#: system they train on: their main table, additions, ablation and noise study, and on
+#: kuramoto the sweep and DMD γ. With ``units_at_once > 1`` the units of one group never run
+#: beside each other (`unit_group`), so that a later one loads what an earlier one saved
+#: instead of training the same model at the same time. Which units share which trainings,
+#: and that none shares across groups, is what `python bench/report_trainings.py` prints. The
+#: linear check and the robustness studies train outside `harness.run_method` and share
+#: nothing; the jellyfish's two units are one group for their memory too (`MEMORY_HEAVY`).
+TRAINING_GROUPS: dict[str, tuple[str, ...]] = {
+    "kuramoto": ("main-kuramoto", "additions-kuramoto", "sweep", "ablate-kuramoto", "dmd-gamma", "noise-kuramoto"),
+    "pendulum": ("main-pendulum", "additions-pendulum", "ablate-pendulum"),
+    "burgers": ("main-burgers", "additions-burgers", "ablate-burgers", "noise-burgers"),
+    "swing39": ("main-swing39", "additions-swing39"),
+    "jellyfish": ("jellyfish", "jellyfish-published"),
+}
+
+
+def unit_group(name: str) -> str | None:
+    """The `Task.group` of unit ``name`` when units run side by side: its `TRAINING_GROUPS`
+    key, else ``"memory"`` for a `MEMORY_HEAVY` unit, else None (no constraint). Units of one
+    group run one after another, longest first, while other groups' units fill the other
+    workers."""
+    group = next((g for g, members in TRAINING_GROUPS.items() if name in members), None)
+    return group if group is not None else ("memory" if name in MEMORY_HEAVY else None)
 
 
 def stderr_progress(msg: str) -> None:
@@ -1237,8 +1254,9 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
     in ``out/units/`` has the same settings and `code_version` is kept, the others run (see
     the module docstring). ``jobs`` worker processes of ``threads`` torch threads run each
     comparison's methods. ``units_at_once > 1`` runs that many units side by side, each in a
-    spawned process of its own (longest first, by `EXPECTED_MINUTES`); every unit's numbers
-    are those it has alone, as each runs from its own seeds. On a two-core machine
+    spawned process of its own (longest first, by `EXPECTED_MINUTES`; the units of one
+    `TRAINING_GROUPS` group one after another, `unit_group`); every unit's numbers are those
+    it has alone, as each runs from its own seeds. On a two-core machine
     ``units_at_once=2, jobs=1, threads=1`` keeps both cores busy; ``jobs`` alone cannot (the
     sweep and the noise study train one method per row).
 
@@ -1297,7 +1315,7 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
         else:
             tasks = [Task(u.name, _run_unit_worker, (u.name, str(out), preset, list(seeds), n_tasks, jobs, threads, st, version,
                                                      progress is not None, device, store), f"report {u.name}",
-                          "memory" if u.name in MEMORY_HEAVY else None) for u, st in pending]
+                          unit_group(u.name)) for u, st in pending]
         with contextlib.closing(ex.run(tasks, progress)) as outcomes:
             for o in outcomes:
                 if not o.ok:

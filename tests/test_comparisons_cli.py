@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime
 import json
 import os
 import re
@@ -466,29 +467,50 @@ def test_report_verdicts_pair_like_with_like_and_test_each_beat(tmp_path) -> Non
 def test_report_units_share_their_common_trainings_with_the_same_numbers(tmp_path) -> None:
     """DMD γ's γ = 1 and the noise study's σ = 0 train the same ``sedc`` on the same data: the
     report trains it once (the later unit's row names the earlier unit's run and takes its
-    seconds), with the numbers of a report that trains every model in its unit."""
+    seconds), with the numbers of a report that trains every model in its unit. Asked to run
+    two units at once, it runs these two, one training group (`report.TRAINING_GROUPS`), one
+    after the other, so that the later loads the model instead of training it beside the
+    earlier."""
     from comparisons import report as rep
 
     units = ("noise-kuramoto", "dmd-gamma")
-    shared = rep.report(tmp_path / "shared", preset="smoke", n_tasks=2, units=units, progress=None)
+    assert rep.unit_group("noise-kuramoto") == rep.unit_group("dmd-gamma") == "kuramoto"
+    shared = rep.report(tmp_path / "shared", preset="smoke", n_tasks=2, units=units, progress=None, units_at_once=2, threads=1)
     alone = rep.report(tmp_path / "alone", preset="smoke", n_tasks=2, units=units, progress=None, share_trainings=False)
     assert not (tmp_path / "alone" / ".trainings").exists()
+    records = {u: json.loads((tmp_path / "shared" / "units" / f"{u}.json").read_text()) for u in units}
+    span = {u: (datetime.datetime.fromisoformat(r["finished"]).timestamp() - r["seconds"],
+                datetime.datetime.fromisoformat(r["finished"]).timestamp()) for u, r in records.items()}
+    first, second = sorted(units, key=lambda u: span[u][0])
+    assert span[first][1] <= span[second][0] + 1e-3  # one after the other, not side by side
+    where = {"noise-kuramoto": ("sigma=0", "noise-kuramoto/sigma=0"), "dmd-gamma": ("gamma=1", "dmd-gamma/gamma=1")}
     rows = {}
-    for where in ("shared", "alone"):
-        noise = json.loads((tmp_path / where / "units" / "noise-kuramoto.json").read_text())["data"]["rows"]["sigma=0"]
-        gamma = json.loads((tmp_path / where / "units" / "dmd-gamma.json").read_text())["data"]["rows"]["gamma=1"]
-        rows[where] = noise["methods"]["sedc"], gamma["methods"]["sedc"]
-    (n_shared, g_shared), (n_alone, g_alone) = rows["shared"], rows["alone"]
-    # the page's order runs dmd-gamma first (SECTIONS)
-    assert n_shared["shared_training"] == "sedc of dmd-gamma/gamma=1" and "shared_training" not in g_shared
-    assert g_shared["train_seconds"] == n_shared["train_seconds"]
-    assert "shared_training" not in g_alone and "shared_training" not in n_alone
-    for a, b in ((n_shared, n_alone), (g_shared, g_alone)):
+    for run in ("shared", "alone"):
+        rows[run] = {u: json.loads((tmp_path / run / "units" / f"{u}.json").read_text())["data"]["rows"][where[u][0]]["methods"]["sedc"]
+                     for u in units}
+    assert rows["shared"][second]["shared_training"] == f"sedc of {where[first][1]}"
+    assert "shared_training" not in rows["shared"][first]
+    assert rows["shared"][first]["train_seconds"] == rows["shared"][second]["train_seconds"]
+    assert all("shared_training" not in r for r in rows["alone"].values())
+    for u in units:
+        a, b = rows["shared"][u], rows["alone"][u]
         assert (a["target_loss"], a["energy"]) == (b["target_loss"], b["energy"])
-    assert "trained once and shared: sedc uses the weights of sedc of dmd-gamma/gamma=1" in (
-        tmp_path / "shared" / "noise-kuramoto" / "sigma=0" / "results.md").read_text()
+    assert f"trained once and shared: sedc uses the weights of sedc of {where[first][1]}" in (
+        tmp_path / "shared" / second / where[second][0] / "results.md").read_text()
     assert shared.is_file() and alone.is_file()
 
+
+def test_training_groups_name_report_units_once_and_keep_the_memory_heavy_apart() -> None:
+    """Every unit of `report.TRAINING_GROUPS` is a report unit, in one group only, and the
+    `MEMORY_HEAVY` units share one group, so that grouping by training keeps them from running
+    side by side as before; a unit of no group and no memory need runs beside any."""
+    from comparisons import report as rep
+
+    names = [u.name for u in rep.UNITS]
+    members = [m for group in rep.TRAINING_GROUPS.values() for m in group]
+    assert set(members) <= set(names) and len(members) == len(set(members))
+    assert len({rep.unit_group(u) for u in rep.MEMORY_HEAVY}) == 1 and rep.unit_group(next(iter(rep.MEMORY_HEAVY))) is not None
+    assert rep.unit_group("rank-deficient") is None and rep.unit_group("main-burgers") == rep.unit_group("noise-burgers")
 
 
 def test_additions_table_tells_a_whole_shared_training_from_an_initial_one() -> None:
