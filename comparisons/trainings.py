@@ -22,7 +22,7 @@ that trained it and ``origin``, the run it came from). A folder is written under
 name and renamed into place, so a reader never sees half an entry; when two processes train
 the same model at once, the first rename wins and the other's copy is dropped. An entry that
 does not load (removed files, another class, a key that does not match) is treated as missing
-and trained again. The folder may be deleted at any time; entries of other versions are never
+and trained again, and the new training replaces it. The folder may be deleted at any time; entries of other versions are never
 read.
 """
 
@@ -106,19 +106,24 @@ class TrainingStore:
         except Exception:  # noqa: BLE001 - a missing or unreadable entry is trained again
             return None
 
-    def save(self, key: str, digest: str, entry: Entry, origin: str) -> bool:
+    def save(self, key: str, digest: str, entry: Entry, origin: str, system: dynamics.ControlSystem | None = None) -> bool:
         """Keep ``entry`` (a fitted model with ``save`` and a class-level ``load``) as the
         training ``key`` on ``digest``'s data; ``origin`` names the run it came from. Returns
         whether it is on disk now (False: the model cannot be saved, or the folder cannot be
-        written; the run goes on without it)."""
+        written; the run goes on without it). An entry already there is kept if it loads for
+        ``system`` (or when ``system`` is None), and replaced if it does not (a damaged
+        entry: moved aside, the new one renamed into its place, the old one removed)."""
         model, seconds, label, sims = entry
         cls = type(model)
         if not (hasattr(model, "save") and hasattr(cls, "load")):
             return False
         target = self.folder / self.name(key, digest)
-        if (target / "entry.json").is_file():
-            return True
-        tmp = None
+        damaged = False
+        if (target / "entry.json").is_file() or target.exists():
+            if system is None or self.load(key, digest, system) is not None:
+                return (target / "entry.json").is_file()
+            damaged = True
+        tmp = aside = None
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
             tmp = Path(tempfile.mkdtemp(dir=self.folder, prefix=".tmp-"))
@@ -127,6 +132,9 @@ class TrainingStore:
                     "label": label, "origin": origin, "simulated_trajectories": int(sims), "version": self.version,
                     **_conditions()}
             (tmp / "entry.json").write_text(json.dumps(meta, indent=1))
+            if damaged:
+                aside = Path(tempfile.mkdtemp(dir=self.folder, prefix=".damaged-")) / "entry"
+                os.rename(target, aside)
             os.rename(tmp, target)  # a folder already there (another process was first) makes this fail
             tmp = None
             return True
@@ -135,6 +143,8 @@ class TrainingStore:
         finally:
             if tmp is not None:
                 shutil.rmtree(tmp, ignore_errors=True)
+            if aside is not None:
+                shutil.rmtree(aside.parent, ignore_errors=True)
 
     def trainings(self, system: dynamics.ControlSystem, data: dynamics.Trajectories, origin: str) -> "Trainings":
         """The training mapping of one run on ``data`` (`harness.run_method`'s ``trained``),
@@ -166,7 +176,7 @@ class Trainings(dict):
 
     def __setitem__(self, key: str, entry: Entry) -> None:
         dict.__setitem__(self, key, entry)
-        self.store.save(key, self.digest, entry, self.origin)
+        self.store.save(key, self.digest, entry, self.origin, self.system)
 
 
 _ACTIVE: list[TrainingStore] = []

@@ -240,6 +240,11 @@ def test_a_training_store_shares_trainings_between_runs_with_the_same_numbers(tm
     damaged = harness.compare(system, ["sedc"], 40, y0, yf, preset="smoke", progress=None, budget=budget, trainings=store)
     assert damaged.results["sedc"][0].ok and "shared_training" not in damaged.results["sedc"][0].info
     np.testing.assert_array_equal(damaged.results["sedc"][0].u, plain.results["sedc"][0].u)
+    # the retrained model replaced the damaged entry: the next run loads it, and nothing is left aside
+    repaired = harness.compare(system, ["sedc"], 40, y0, yf, preset="smoke", progress=None, budget=budget, trainings=store)
+    assert "shared_training" in repaired.results["sedc"][0].info
+    np.testing.assert_array_equal(repaired.results["sedc"][0].u, plain.results["sedc"][0].u)
+    assert not [p for p in store.folder.iterdir() if p.name.startswith((".damaged-", ".tmp-"))]
     with pytest.raises(ValueError, match="TrainingStore needs a non-empty version string"):
         TrainingStore(tmp_path, "")
 
