@@ -482,7 +482,8 @@ def test_report_units_share_their_common_trainings_with_the_same_numbers(tmp_pat
     span = {u: (datetime.datetime.fromisoformat(r["finished"]).timestamp() - r["seconds"],
                 datetime.datetime.fromisoformat(r["finished"]).timestamp()) for u, r in records.items()}
     first, second = sorted(units, key=lambda u: span[u][0])
-    assert span[first][1] <= span[second][0] + 1e-3  # one after the other, not side by side
+    # one after the other, not side by side (a record's finishing time is kept to the second)
+    assert span[first][1] <= span[second][0] + 1.0 and span[second][1] - span[second][0] > 1.0
     where = {"noise-kuramoto": ("sigma=0", "noise-kuramoto/sigma=0"), "dmd-gamma": ("gamma=1", "dmd-gamma/gamma=1")}
     rows = {}
     for run in ("shared", "alone"):
