@@ -22,8 +22,8 @@ that trained it and ``origin``, the run it came from). A folder is written under
 name and renamed into place, so a reader never sees half an entry; when two processes train
 the same model at once, the first rename wins and the other's copy is dropped. An entry that
 does not load (removed files, another class, a key that does not match) is treated as missing
-and trained again, and the new training replaces it. The folder may be deleted at any time; entries of other versions are never
-read.
+and trained again, and the new training replaces it. The folder may be deleted at any time;
+entries of other versions are never read.
 """
 
 from __future__ import annotations
@@ -119,7 +119,7 @@ class TrainingStore:
             return False
         target = self.folder / self.name(key, digest)
         damaged = False
-        if (target / "entry.json").is_file() or target.exists():
+        if target.exists():
             if system is None or self.load(key, digest, system) is not None:
                 return (target / "entry.json").is_file()
             damaged = True
