@@ -1046,16 +1046,18 @@ def _load_record(path: Path, settings: dict[str, Any], version: str) -> dict[str
 
 #: Minutes each unit took on a two-core AMD EPYC (one torch thread each, mostly two units at a
 #: time; a resumed unit's earlier tries included), as the page's ``timings.json`` holds them:
-#: at code version 4e5a55e8b00f for the units that ran there at their present budget (the
-#: kuramoto units, main-pendulum and main-swing39), at cc49cdd87a1f for the others, most of
-#: which ran on shorter budgets then. ``units_at_once > 1`` and an executor start the longest
+#: for the units that ran at code version 4e5a55e8b00f at their present budget, and for the
+#: others the figure of their earlier code version (the page's last column), most of which ran
+#: on shorter budgets then. ``units_at_once > 1`` and an executor start the longest
 #: first so that the last to finish is a short one; nothing else reads them.
 EXPECTED_MINUTES: dict[str, float] = {
-    "additions-burgers": 224.9, "main-burgers": 219.4, "main-swing39": 133.6, "robustness-pendulum": 113.7, "jellyfish": 76.6,
-    "jellyfish-published": 72.5, "ablate-burgers": 71.7, "main-pendulum": 50.3, "additions-swing39": 47.9,
-    "ablate-pendulum": 44.2, "noise-burgers": 36.7, "dmd-order": 31.5, "robustness-kuramoto": 29.1,
-    "additions-pendulum": 19.5, "nonaffine": 19.1, "additions-kuramoto": 17.0, "sweep": 17.0, "main-kuramoto": 13.7,
-    "rank-deficient": 9.3, "linear-check": 8.8, "noise-kuramoto": 7.5, "dmd-gamma": 6.8, "ablate-kuramoto": 5.7,
+    "additions-burgers": 224.9, "main-burgers": 219.4, "main-swing39": 133.6,
+    "robustness-pendulum": 113.7, "additions-pendulum": 84.4, "dmd-order": 82.9, "jellyfish": 76.6,
+    "jellyfish-published": 72.5, "ablate-burgers": 71.7, "main-pendulum": 50.3,
+    "additions-swing39": 47.9, "ablate-pendulum": 44.2, "linear-check": 39.8, "noise-burgers": 36.7,
+    "rank-deficient": 34.1, "nonaffine": 27.6, "robustness-kuramoto": 20.5,
+    "additions-kuramoto": 17.0, "sweep": 17.0, "main-kuramoto": 13.7, "noise-kuramoto": 7.5,
+    "dmd-gamma": 6.8, "ablate-kuramoto": 5.7,
 }
 
 
