@@ -165,3 +165,14 @@ def test_the_published_jellyfish_forms_are_paired_with_sedc_on_the_page() -> Non
             continue
         word, mean, se = report.paired_verdict(ours, load_controls(PAGE / "jellyfish-published" / "100%" / "controls" / f"{m}.npz")["target_loss"])
         assert f"| 100% | sedc | {m} | {word} | {mean:.3g} ± {se:.2g} |" in text, m
+
+
+def test_the_reports_expected_minutes_are_the_pages_unit_times() -> None:
+    """`report.EXPECTED_MINUTES` (the longest-first order of ``units_at_once`` and executors)
+    is a copy of the page's ``timings.json``: every unit, to the tenth of a minute."""
+    from comparisons import report
+
+    units = json.loads((PAGE / "timings.json").read_text())["units"]
+    assert set(report.EXPECTED_MINUTES) == set(units)
+    for unit, seconds in units.items():
+        assert report.EXPECTED_MINUTES[unit] == pytest.approx(seconds / 60, abs=0.051), unit
