@@ -28,7 +28,8 @@ What a field can use (`namespace`):
 * ``r``: ``d.rows`` (empty where the unit has no rows); ``paper``: `comparisons.paper`, the
   paper's figures;
 * ``min``, ``max``, ``abs``, ``len``, ``round``, ``sorted``, ``next``, ``enumerate``, ``any``, ``all``, ``zip``,
-  ``float``, ``int``, ``str``, ``np``, and ``number`` (a field's own formatting, below).
+  ``float``, ``int``, ``str``, ``np``, ``number`` (a field's own formatting, below) and
+  ``change(a, b)`` (`comparisons.tables.change`: "47.0 % lower", "6.0e4× lower").
 
 A float prints with two significant digits (``1.2e-5``, ``0.34``), an int as it is; ``|``
 gives a Python format spec instead (``{{ x | .3g }}``, ``{{ 100 * r | .0f }}``).
@@ -124,7 +125,7 @@ def _exponent(text: str) -> str:
 def namespace(data: dict[str, Any], folder: Path) -> dict[str, Any]:
     """The names a template field may use, for a unit whose record data is ``data`` and whose
     run left its files in ``folder`` (see the module docstring)."""
-    from . import paper, report
+    from . import paper, report, tables
 
     d = Facts(data)
     methods = (data.get("summary") or {}).get("methods") or (data.get("methods") if isinstance(data.get("methods"), dict) else {})
@@ -165,7 +166,8 @@ def namespace(data: dict[str, Any], folder: Path) -> dict[str, Any]:
     return {"d": d, "m": Facts(methods), "r": Facts(data.get("rows") or {}), "scores": scores, "mean": mean, "med": med,
             "verdict": verdict, "below": below, "wilcoxon": wilcoxon, "zero": zero, "paper": paper,
             "min": min, "max": max, "abs": abs, "len": len, "round": round, "sorted": sorted, "next": next, "enumerate": enumerate, "any": any,
-            "all": all, "zip": zip, "float": float, "int": int, "str": str, "number": number, "np": np}
+            "all": all, "zip": zip, "float": float, "int": int, "str": str, "number": number, "np": np,
+            "change": tables.change}
 
 
 def fill(template: str, names: dict[str, Any]) -> tuple[str, list[str]]:

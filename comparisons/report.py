@@ -73,7 +73,7 @@ import dynamics
 from dynamics.data import atomic_write
 from dynamics.metrics import evaluate
 
-from . import experiments, paper, readings, robustness
+from . import experiments, paper, readings, robustness, tables
 from . import methods as registry
 from .executors import Executor, LocalExecutor, Task, describe_exception, machine_name, node_name
 from .harness import compare, fmt, load_controls, markdown_table, write_json, write_text
@@ -435,9 +435,8 @@ def _main_unit(name: str) -> Unit:
         dd = ms.get("decision-diffuser")
         for key, label in (("sedc-paper", "SEDC as published"), ("sedc", "The toolkit's SEDC")):
             sedc = ms.get(key)
-            if name in paper.CLAIMS and sedc and dd and sedc["status"] == dd["status"] == "ok" and dd["target_loss"]:
-                change = 100 * (1 - sedc["target_loss"] / dd["target_loss"])
-                text += (f"\nMeasured: {label}: target loss {abs(change):.1f} % {'lower' if change >= 0 else 'higher'} than "
+            if name in paper.CLAIMS and sedc and dd and sedc["status"] == dd["status"] == "ok" and dd["target_loss"] > 0 and sedc["target_loss"] > 0:
+                text += (f"\nMeasured: {label}: target loss {tables.change(sedc['target_loss'], dd['target_loss'])} than "
                          f"DecisionDiffuser's ({sedc['target_loss']:.3g} against {dd['target_loss']:.3g}). The paper: {paper.CLAIMS[name]}.\n")
         return text
 
@@ -595,8 +594,8 @@ def _dsd_unit(section: str, name: str) -> Unit:
     def render(data: dict[str, Any]) -> str:
         ms = data["summary"]["methods"]
         cut = ""
-        if ms["sedc"]["status"] == "ok" and ms["sedc-no-dsd"]["status"] == "ok" and ms["sedc-no-dsd"]["target_loss"]:
-            cut = f"Measured: DSD changes the target loss by {100 * (ms['sedc']['target_loss'] / ms['sedc-no-dsd']['target_loss'] - 1):+.1f} % against joint diffusion."
+        if ms["sedc"]["status"] == "ok" and ms["sedc-no-dsd"]["status"] == "ok" and ms["sedc-no-dsd"]["target_loss"] > 0 and ms["sedc"]["target_loss"] > 0:
+            cut = f"Measured: DSD's target loss is {tables.change(ms['sedc']['target_loss'], ms['sedc-no-dsd']['target_loss'])} than joint diffusion's."
         return (f"## {name}: DSD against joint diffusion\n\nCommand: `{data['command']}`\n\n" + markdown_table(ms)
                 + f"\nThe paper: {paper.CLAIMS[name]}. {cut}\n")
 

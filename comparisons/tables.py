@@ -1,5 +1,6 @@
 """The report's tables as markdown: an experiment grid (`grid_markdown`, `score_cell`), the
-linear check (`linear_check_markdown`) and the additions (`additions_markdown`).
+linear check (`linear_check_markdown`) and the additions (`additions_markdown`); and how one
+figure compares with another in words (`change`).
 
 Text only: nothing here changes a measured number, so `comparisons.report.code_version`
 leaves this module out and a change to a table's wording keeps every unit fresh. The
@@ -8,9 +9,30 @@ experiments (`comparisons.experiments`) write these tables beside their results.
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
+import numpy as np
+
 from .harness import fmt
+
+
+def change(a: float, b: float) -> str:
+    """How ``a`` compares with ``b``, in words: with r = a / b, ``"47.0 % lower"`` or
+    ``"12.5 % higher"`` (100 |r - 1| to one decimal) for 1/10 < r < 10, else a factor,
+    ``"6.0e4× lower"`` (1 / r) or ``"31× higher"`` (r), so that a change of orders of
+    magnitude does not print as "100.0 % lower". ``"equal"`` where a = b. Both must be
+    positive and finite (target losses, energies)."""
+    if not (np.isfinite(a) and np.isfinite(b) and a > 0 and b > 0):
+        raise ValueError(f"change needs two positive finite numbers; got a={a!r}, b={b!r}")
+    r = a / b
+    if r == 1:
+        return "equal"
+    if 0.1 < r < 10:
+        return f"{100 * abs(r - 1):.1f} % {'lower' if r < 1 else 'higher'}"
+    factor = 1 / r if r < 1 else r
+    text = f"{factor:.2g}" if factor < 100 else f"{factor:.0f}" if factor < 1e3 else re.sub(r"e\+0*", "e", f"{factor:.1e}")
+    return f"{text}× {'lower' if r < 1 else 'higher'}"
 
 
 def grid_markdown(table: dict[str, Any]) -> str:

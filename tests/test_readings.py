@@ -185,3 +185,17 @@ def test_the_pages_gsf_lines_are_its_records() -> None:
             assert line.strip() in page, path.stem
             checked += 1
     assert checked >= 10
+
+
+def test_change_words_a_ratio_as_percent_or_factor() -> None:
+    from comparisons.tables import change
+
+    assert change(0.133, 0.251) == "47.0 % lower"
+    assert change(0.019, 0.0186) == "2.2 % higher"
+    assert change(1.54e-7, 0.251) == "1.6e6× lower"  # not "100.0 % lower"
+    assert change(0.5, 0.01) == "50× higher"
+    assert change(2.5, 0.01) == "250× higher"
+    assert change(3.0, 3.0) == "equal"
+    for a, b in ((0.0, 1.0), (1.0, -1.0), (float("nan"), 1.0)):
+        with pytest.raises(ValueError, match="positive finite"):
+            change(a, b)
