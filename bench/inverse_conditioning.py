@@ -23,7 +23,8 @@ saved model), plan the tasks open loop and take the plan apart:
     python bench/inverse_conditioning.py --load runs/ic/oscillator_cubic   # plan only
 
 Defaults: 2000 training trajectories, preset cpu with 1000 diffusion and 1200 inverse steps
-and no GSF (the report's reduced budget without its GSF round), 50 tasks, seed 0.
+and no GSF (a shorter training than the report's `dmd-order` unit, which trains at the full
+preset with GSF), 50 tasks, seed 0.
 """
 
 from __future__ import annotations
