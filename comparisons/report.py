@@ -1043,7 +1043,7 @@ def _load_record(path: Path, settings: dict[str, Any], version: str) -> dict[str
     return rec if rec.get("settings") == settings and rec.get("code_version") == version else None
 
 
-#: Minutes each unit took on a two-core AMD EPYC (one torch thread each, mostly two units at a
+#: Minutes each unit took on a two-core AMD EPYC (AVX2 or AVX-512: the page's machine column; one torch thread each, mostly two units at a
 #: time; a resumed unit's earlier tries included), as the page's ``timings.json`` holds them:
 #: for the units that ran at code version 4e5a55e8b00f at their present budget, and for the
 #: others the figure of their earlier code version (the page's last column), most of which ran

@@ -9,12 +9,12 @@ experiments (`comparisons.experiments`) write these tables beside their results.
 
 from __future__ import annotations
 
-import re
 from typing import Any
 
 import numpy as np
 
 from .harness import fmt
+from .readings import number
 
 
 def change(a: float, b: float) -> str:
@@ -31,7 +31,7 @@ def change(a: float, b: float) -> str:
     if 0.1 < r < 10:
         return f"{100 * abs(r - 1):.1f} % {'lower' if r < 1 else 'higher'}"
     factor = 1 / r if r < 1 else r
-    text = f"{factor:.2g}" if factor < 100 else f"{factor:.0f}" if factor < 1e3 else re.sub(r"e\+0*", "e", f"{factor:.1e}")
+    text = number(factor, ".2g" if factor < 100 else ".0f" if factor < 1e3 else ".1e")
     return f"{text}× {'lower' if r < 1 else 'higher'}"
 
 
