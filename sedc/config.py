@@ -331,7 +331,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 #: 200 plans, and samples every system here with 10 of K's steps (`SEDCConfig.sampling_steps`);
 #: burgers keeps the preset's training and takes 150 plans per round. Each entry is there because
 #: `bench/speed.py` measured it on 50 tasks within the speed issue's accuracy bar against that
-#: issue's starting revision at the full preset (README, Benchmarks, which also says what each
+#: issue's starting revision at the full preset (docs/benchmarks.md, which also says what each
 #: gives up against the full preset of this code); a system without an entry (swing39, the
 #: oscillators, rank_deficient, nonaffine_mimo, the jellyfish, any new one) trains on the preset
 #: as it stands. Pass the preset's values as overrides to train on its full budget.
