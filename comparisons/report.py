@@ -1050,7 +1050,7 @@ def _load_record(path: Path, settings: dict[str, Any], version: str) -> dict[str
 #: on shorter budgets then. ``units_at_once > 1`` and an executor start the longest
 #: first so that the last to finish is a short one; nothing else reads them.
 EXPECTED_MINUTES: dict[str, float] = {
-    "additions-burgers": 114.2, "main-burgers": 219.4, "main-swing39": 133.6,
+    "additions-burgers": 114.2, "main-burgers": 72.5, "main-swing39": 133.6,
     "robustness-pendulum": 46.8, "additions-pendulum": 84.4, "dmd-order": 82.9, "jellyfish": 77.0,
     "ablate-pendulum": 75.7, "jellyfish-published": 64.4, "ablate-burgers": 13.3,
     "main-pendulum": 50.3, "additions-swing39": 47.9, "linear-check": 39.8, "noise-burgers": 11.3,
