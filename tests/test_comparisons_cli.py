@@ -57,9 +57,9 @@ def _same_figure(a: str, b: str) -> bool:
 
     The README's table was written on one CPU. PyTorch and MKL pick their kernels by CPU, so
     on another CPU model a training can end at other weights from the same seeds (on
-    rank_deficient at preset smoke, `sedc-paper`: 0.0661 ± 0.015 for 0.066 ± 0.015; on an
-    AVX-512 CPU against the README's AVX2 one, `sedc-mpc-learned`, an L-BFGS descent on a
-    smoke-sized learned model, 6.2 ± 2.3 for 2.63 ± 1.1), and a solver at round-off
+    rank_deficient at preset smoke, `sedc-paper`: 0.066 ± 0.015 on an AVX2 CPU for the
+    README's 0.0661 ± 0.015, written on an AVX-512 one; `sedc-mpc-learned`, an L-BFGS descent
+    on a smoke-sized learned model, 2.63 ± 1.1 for 6.2 ± 2.3), and a solver at round-off
     (`sedc-mpc`'s 1e-32) differs in every digit."""
     if a == b:
         return True
