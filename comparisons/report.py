@@ -1053,7 +1053,7 @@ EXPECTED_MINUTES: dict[str, float] = {
     "additions-burgers": 114.2, "main-burgers": 72.5, "main-swing39": 133.6,
     "robustness-pendulum": 46.8, "additions-pendulum": 84.4, "dmd-order": 82.9, "jellyfish": 77.0,
     "ablate-pendulum": 75.7, "jellyfish-published": 64.4, "ablate-burgers": 13.3,
-    "main-pendulum": 50.3, "additions-swing39": 47.9, "linear-check": 39.8, "noise-burgers": 11.3,
+    "main-pendulum": 50.3, "additions-swing39": 83.6, "linear-check": 39.8, "noise-burgers": 11.3,
     "rank-deficient": 34.1, "nonaffine": 27.6, "robustness-kuramoto": 20.5,
     "additions-kuramoto": 17.0, "sweep": 17.0, "main-kuramoto": 13.7, "noise-kuramoto": 7.5,
     "dmd-gamma": 6.8, "ablate-kuramoto": 5.7,
