@@ -4,7 +4,9 @@ Default: the preset smoke report units (`--sections`, default every unit of `rep
 on the local pool with 2 processes (`report --units-at-once 2`) and once on a local Ray
 instance of 2 CPUs (`report --executor ray`), one after the other in this one process; prints
 both wall clocks (Ray's including starting and stopping its instance, and that start alone)
-and their ratio, and checks that every unit's scores are the same. Each run starts from an
+and their ratio, and checks that every unit's scores are the same (every field of its record but
+the measured times and the trainings' provenance, `PROVENANCE`, which it prints where it
+differs). Each run starts from an
 empty dataset cache of its own (``SEDC_CACHE_DIR``), so both simulate their training data.
 
 ``--nodes``: instead, the same units on a Ray cluster of two nodes of one CPU each
@@ -44,14 +46,45 @@ def _timing_key(key: str) -> bool:
     return key == "seconds" or key.endswith("_seconds") or "seconds_per" in key
 
 
+#: Fields that say where a model's training came from, not what it computes: with units side
+#: by side, which of two units that share a training trains it and which loads it from the store
+#: depends on which starts first, and the loaded model is the one the unit would train. A unit
+#: that loads it names its origin (``shared_training``) and made no simulator calls in ``fit``
+#: (its ``simulator_access`` has no ``fit`` entry).
+PROVENANCE = ("shared_training",)
+
+
 def _scores(out: Path, units: list[str]) -> dict[str, object]:
-    """Every unit's data without its measured times."""
-    def strip(obj: object) -> object:
+    """Every unit's data without its measured times and its trainings' provenance (`PROVENANCE`,
+    and the ``fit`` entry of ``simulator_access``)."""
+    def strip(obj: object, parent: str = "") -> object:
         if isinstance(obj, dict):
-            return {k: strip(v) for k, v in obj.items() if not _timing_key(k)}
+            return {k: strip(v, k) for k, v in obj.items()
+                    if not _timing_key(k) and k not in PROVENANCE and not (parent == "simulator_access" and k == "fit")}
         return [strip(v) for v in obj] if isinstance(obj, list) else obj
 
     return {u: strip(json.loads((out / "units" / f"{u}.json").read_text())["data"]) for u in units}
+
+
+def _shared(out: Path, units: list[str]) -> dict[str, list[tuple[str, str]]]:
+    """Per unit, each (path, origin) of a method whose training was shared (`PROVENANCE`)."""
+    def walk(obj: object, path: str, found: list[tuple[str, str]]) -> None:
+        if isinstance(obj, dict):
+            for k, v in obj.items():
+                if k in PROVENANCE and v:
+                    found.append((path, str(v)))
+                else:
+                    walk(v, f"{path}/{k}", found)
+        elif isinstance(obj, list):
+            for i, v in enumerate(obj):
+                walk(v, f"{path}[{i}]", found)
+
+    result = {}
+    for u in units:
+        found: list[tuple[str, str]] = []
+        walk(json.loads((out / "units" / f"{u}.json").read_text())["data"], "", found)
+        result[u] = found
+    return result
 
 
 def _first_difference(a: object, b: object, path: str = "") -> str | None:
@@ -83,6 +116,10 @@ def _compare(a: Path, b: Path, units: list[str]) -> None:
         d = _first_difference(sa[u], sb[u])
         if d:
             print(f"  {u} differs first at {d}")
+    ha, hb = _shared(a, units), _shared(b, units)
+    for u in units:
+        if ha[u] != hb[u]:
+            print(f"  {u} shared other trainings (provenance only): {ha[u] or 'none'} against {hb[u] or 'none'}")
 
 
 def _timed(what: str, run) -> float:

@@ -23,7 +23,8 @@ What a field can use (`namespace`):
   of a against b on the per-task target loss (`comparisons.report.paired_verdict`): "beats",
   "ties" or "loses to"; ``below(a, b, row=None)``: the same as "below", "level with", "above";
 * ``wilcoxon(a, b, row=None, key="target_loss")``: the two-sided Wilcoxon signed-rank p of the
-  per-task pairs (the additions tables' test);
+  per-task pairs (the additions tables' test); 1.0 where every pair is equal (two methods that
+  plan the same controls), where the test itself has no statistic;
 * ``zero(row=None)``: zero control's mean target loss on the unit's tasks;
 * ``r``: ``d.rows`` (empty where the unit has no rows); ``paper``: `comparisons.paper`, the
   paper's figures;
@@ -161,7 +162,10 @@ def namespace(data: dict[str, Any], folder: Path) -> dict[str, Any]:
     def wilcoxon(a: str, b: str, row: str | None = None, key: str = "target_loss") -> float:
         import scipy.stats
 
-        return float(scipy.stats.wilcoxon(scores(a, row, key), scores(b, row, key)).pvalue)
+        x, y = scores(a, row, key), scores(b, row, key)
+        if np.array_equal(x, y):  # no pair differs: no evidence of a difference (scipy gives nan)
+            return 1.0
+        return float(scipy.stats.wilcoxon(x, y).pvalue)
 
     return {"d": d, "m": Facts(methods), "r": Facts(data.get("rows") or {}), "scores": scores, "mean": mean, "med": med,
             "verdict": verdict, "below": below, "wilcoxon": wilcoxon, "zero": zero, "paper": paper,

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.stats
 
 import dynamics
 from comparisons import readings
@@ -49,6 +51,11 @@ def test_fields_fill_from_records_and_scores(tmp_path) -> None:
     assert f"zero {readings.number(zero, '.4g')};" in text
     assert "[not in this run: m.nobody.energy]" in text and len(missing) == 1 and "nobody" in missing[0]
     assert [readings.number(x) for x in (115.3, 2.2e5, 1.2e-5, 0.34, 3)] == ["115", "2.2e5", "1.2e-5", "0.34", "3"]
+    np.savez(tmp_path / "controls" / "copy.npz", target_loss=np.array([1e-6, 2e-6, 3e-6, 4e-5]), energy=np.ones(4))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # scipy warns and gives nan where no pair differs
+        assert names["wilcoxon"]("sedc", "copy") == 1.0
+    assert names["wilcoxon"]("sedc", "pid") == pytest.approx(scipy.stats.wilcoxon([1e-6, 2e-6, 3e-6, 4e-5], [0.4, 0.5, 0.6, 0.5]).pvalue)
 
 
 def test_typed_numbers_are_found_unless_beside_their_command() -> None:
