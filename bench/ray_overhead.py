@@ -5,9 +5,8 @@ on the local pool with 2 processes (`report --units-at-once 2`) and once on a lo
 instance of 2 CPUs (`report --executor ray`), one after the other in this one process; prints
 both wall clocks (Ray's including starting and stopping its instance, and that start alone)
 and their ratio, and checks that every unit's scores are the same (every field of its record but
-the measured times and the trainings' provenance, `PROVENANCE`, which it prints where it
-differs). Each run starts from an
-empty dataset cache of its own (``SEDC_CACHE_DIR``), so both simulate their training data.
+the measured times and the trainings' provenance, which it prints where it differs). Each run
+starts from an empty dataset cache of its own (``SEDC_CACHE_DIR``), so both simulate their training data.
 
 ``--nodes``: instead, the same units on a Ray cluster of two nodes of one CPU each
 (`ray.cluster_utils.Cluster`, both on this machine) against one node of one CPU: the speed-up
@@ -46,45 +45,25 @@ def _timing_key(key: str) -> bool:
     return key == "seconds" or key.endswith("_seconds") or "seconds_per" in key
 
 
-#: Fields that say where a model's training came from, not what it computes: with units side
-#: by side, which of two units that share a training trains it and which loads it from the store
-#: depends on which starts first, and the loaded model is the one the unit would train. A unit
-#: that loads it names its origin (``shared_training``) and made no simulator calls in ``fit``
-#: (its ``simulator_access`` has no ``fit`` entry).
-PROVENANCE = ("shared_training",)
+def _scores(out: Path, units: list[str]) -> tuple[dict[str, object], dict[str, list[tuple[str, str]]]]:
+    """Every unit's data without its measured times and its trainings' provenance, and that
+    provenance: per unit, each (path, origin) of a method that loaded its training from another
+    unit or method (``shared_training``). Which of two units that share a training trains it and
+    which loads it depends on which starts first (and a Ray task trains its own); the loaded
+    model is the one the unit would train, but it made no simulator calls in ``fit``, so the
+    ``fit`` count of ``simulator_access`` is left out too."""
+    shared: dict[str, list[tuple[str, str]]] = {u: [] for u in units}
 
-
-def _scores(out: Path, units: list[str]) -> dict[str, object]:
-    """Every unit's data without its measured times and its trainings' provenance (`PROVENANCE`,
-    and the ``fit`` entry of ``simulator_access``)."""
-    def strip(obj: object, parent: str = "") -> object:
+    def strip(obj: object, unit: str, path: str, parent: str = "") -> object:
         if isinstance(obj, dict):
-            return {k: strip(v, k) for k, v in obj.items()
-                    if not _timing_key(k) and k not in PROVENANCE and not (parent == "simulator_access" and k == "fit")}
-        return [strip(v) for v in obj] if isinstance(obj, list) else obj
+            if obj.get("shared_training"):
+                shared[unit].append((path, str(obj["shared_training"])))
+            return {k: strip(v, unit, f"{path}/{k}", k) for k, v in obj.items()
+                    if not _timing_key(k) and k != "shared_training" and not (parent == "simulator_access" and k == "fit")}
+        return [strip(v, unit, f"{path}[{i}]") for i, v in enumerate(obj)] if isinstance(obj, list) else obj
 
-    return {u: strip(json.loads((out / "units" / f"{u}.json").read_text())["data"]) for u in units}
-
-
-def _shared(out: Path, units: list[str]) -> dict[str, list[tuple[str, str]]]:
-    """Per unit, each (path, origin) of a method whose training was shared (`PROVENANCE`)."""
-    def walk(obj: object, path: str, found: list[tuple[str, str]]) -> None:
-        if isinstance(obj, dict):
-            for k, v in obj.items():
-                if k in PROVENANCE and v:
-                    found.append((path, str(v)))
-                else:
-                    walk(v, f"{path}/{k}", found)
-        elif isinstance(obj, list):
-            for i, v in enumerate(obj):
-                walk(v, f"{path}[{i}]", found)
-
-    result = {}
-    for u in units:
-        found: list[tuple[str, str]] = []
-        walk(json.loads((out / "units" / f"{u}.json").read_text())["data"], "", found)
-        result[u] = found
-    return result
+    scores = {u: strip(json.loads((out / "units" / f"{u}.json").read_text())["data"], u, "") for u in units}
+    return scores, shared
 
 
 def _first_difference(a: object, b: object, path: str = "") -> str | None:
@@ -110,13 +89,12 @@ def _first_difference(a: object, b: object, path: str = "") -> str | None:
 
 def _compare(a: Path, b: Path, units: list[str]) -> None:
     """Print whether every unit's scores agree between the two runs, and where they do not."""
-    sa, sb = _scores(a, units), _scores(b, units)
+    (sa, ha), (sb, hb) = _scores(a, units), _scores(b, units)
     print(f"scores identical: {sa == sb}")
     for u in units:
         d = _first_difference(sa[u], sb[u])
         if d:
             print(f"  {u} differs first at {d}")
-    ha, hb = _shared(a, units), _shared(b, units)
     for u in units:
         if ha[u] != hb[u]:
             print(f"  {u} shared other trainings (provenance only): {ha[u] or 'none'} against {hb[u] or 'none'}")

@@ -24,7 +24,7 @@ What a field can use (`namespace`):
   "ties" or "loses to"; ``below(a, b, row=None)``: the same as "below", "level with", "above";
 * ``wilcoxon(a, b, row=None, key="target_loss")``: the two-sided Wilcoxon signed-rank p of the
   per-task pairs (the additions tables' test); 1.0 where every pair is equal (two methods that
-  plan the same controls), where the test itself has no statistic;
+  plan the same controls: the test has no statistic there);
 * ``zero(row=None)``: zero control's mean target loss on the unit's tasks;
 * ``r``: ``d.rows`` (empty where the unit has no rows); ``paper``: `comparisons.paper`, the
   paper's figures;
