@@ -40,7 +40,7 @@ from . import experiments, robustness
 from . import methods as registry
 from .executors import Executor, default_threads, make_executor
 from .harness import check_out, compare, markdown_table
-from .report import SECTIONS, ReportIncomplete, report, stderr_progress
+from .report import SECTIONS, ReportIncomplete, plan, plan_text, report, stderr_progress
 
 PRESETS = ("smoke", "cpu", "paper")
 
@@ -321,6 +321,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="units run side by side, each in a process of its own, longest first (default 1; on two cores "
                         "use 2, with one torch thread each; the README quotes how long the page took; "
                         "with --executor ray every unit is a task and the cluster decides)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="run nothing and write nothing: list the units this command would run or keep, with their tasks, "
+                        "budget and last measured minutes, and the unit-minutes and wall clock they add up to")
     _common(p, "docs/results")
     _device_arg(p)
     return parser
@@ -545,6 +548,11 @@ def _dispatch(args: argparse.Namespace, argv: Sequence[str], executor: Executor)
     if args.command == "report":
         sections = None if args.sections is None else tuple(x.strip() for x in args.sections.split(",") if x.strip())
         units = tuple(x.strip() for x in args.units.split(",") if x.strip())
+        if args.dry_run:
+            planned = plan(out, preset=args.preset, seeds=seeds, n_tasks=args.tasks, sections=sections, units=units,
+                           resume=args.resume, device=args.device)
+            print(plan_text(planned, 1 if executor.name == "ray" else args.units_at_once))
+            return 0
         _check_device(args, args.device)
         if args.device == "cuda" and executor.name == "local":
             registry.check_budget({"device": "cuda"}, args.preset)

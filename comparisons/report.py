@@ -29,6 +29,11 @@ or as tasks on an executor (``--executor ray``; `report`): the numbers are the s
 unit's record names the node it ran on, and the page's per-unit table shows it. A unit that
 fails is named on the page instead of shown, and ``--resume`` runs it.
 
+**Planning.** `plan` (``--dry-run``) lists what a command would run or keep without running
+or writing anything, with each unit's last measured minutes (`EXPECTED_MINUTES`), and
+`plan_text` adds them up: the unit-minutes, and the wall clock of ``units_at_once`` workers as
+`report` schedules them (`makespan`).
+
 **Shared trainings.** Units train some of the same models on the same data: the kuramoto
 main table's ``sedc`` is also the noise study's σ = 0, DMD γ's γ = 1 and the additions' last
 row (2000 trajectories), the sweep's 10 % and 100 % rows are the ablation's (500 and 5000). The report keeps every diffusion training in ``<out>/.trainings/``
@@ -1334,6 +1339,101 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
     if failed:
         raise ReportIncomplete(page, failed)
     return page
+
+
+def makespan(minutes: list[float], groups: list[str | None], workers: int) -> float:
+    """Wall-clock minutes of running jobs of ``minutes`` on ``workers`` slots as the report's
+    local executor does (`comparisons.executors.LocalExecutor`): in the given order, each free
+    slot takes the first waiting job whose group (``groups``, None for none) has no job
+    running. With one slot it is the sum; with enough slots and no groups, the longest job."""
+    if workers < 1:
+        raise ValueError(f"workers must be a positive int; got {workers!r}")
+    if len(minutes) != len(groups):
+        raise ValueError(f"minutes and groups must have one entry per job; got {len(minutes)} and {len(groups)}")
+    waiting = list(zip(minutes, groups))
+    running: list[tuple[float, str | None]] = []  # (end, group)
+    now = 0.0
+    while waiting or running:
+        busy = {g for _, g in running if g is not None}
+        i = next((i for i, (_, g) in enumerate(waiting) if g is None or g not in busy), None)
+        if len(running) < workers and i is not None:
+            m, g = waiting.pop(i)
+            running.append((now + m, g))
+            continue
+        end = min(e for e, _ in running)
+        now = end
+        running = [(e, g) for e, g in running if e != end]
+    return now
+
+
+@dataclass(frozen=True)
+class PlannedUnit:
+    """One unit of a report as `plan` sees it before anything runs: ``kept`` when ``--resume``
+    would keep its record, its tasks and budget (None: the preset's), and ``minutes``, the
+    `EXPECTED_MINUTES` figure times the seeds (preset cpu only; None where no figure was measured)."""
+
+    name: str
+    kept: bool
+    tasks: int
+    budget: dict[str, Any] | None
+    minutes: float | None
+
+
+def plan(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[int] = [0], n_tasks: int | None = None,
+         sections: tuple[str, ...] | None = None, units: tuple[str, ...] = (), resume: bool = False,
+         device: str | None = None) -> list[PlannedUnit]:
+    """What `report` with these arguments would run, without running or writing anything: the
+    units it selects (`select_units`), in report order, each kept (``resume`` and a record in
+    ``out/units/`` with the same settings and `code_version`) or to run, with its tasks, budget
+    and expected minutes. The minutes are `EXPECTED_MINUTES` (what the unit took at preset
+    cpu with seed 0 on a two-core AMD EPYC, one torch thread) times ``len(seeds)`` (every seed
+    trains its own models and plans every task). No figure is scaled to other settings: a
+    unit whose tasks, budget or device differ from the page's, or any preset but cpu, gets None."""
+    out = Path(out)
+    selected = select_units(tuple(SECTIONS if sections is None and not units else sections or ()), tuple(units))
+    n_tasks = n_tasks or experiments.TASKS[preset]
+    version = code_version() if resume else ""
+    ctx = Context(out, preset, list(seeds), n_tasks, 1, 1, None, device)
+    page = Context(out, "cpu", [0], experiments.TASKS["cpu"], 1, 1, None)
+    planned = []
+    for unit in selected:
+        settings = unit_settings(unit, ctx)
+        kept = resume and _load_record(out / "units" / f"{unit.name}.json", settings, version) is not None
+        same = preset == "cpu" and device is None and settings["n_tasks"] == page.tasks(unit.name) \
+            and settings["budget"] == page.budget(unit.name)
+        minutes = EXPECTED_MINUTES.get(unit.name) if same else None
+        planned.append(PlannedUnit(unit.name, kept, settings["n_tasks"], settings["budget"],
+                                   None if minutes is None else minutes * len(seeds)))
+    return planned
+
+
+def plan_text(planned: list[PlannedUnit], units_at_once: int = 1) -> str:
+    """`plan`'s units as a plain-text table (unit, kept or runs, tasks, budget, expected
+    minutes), then the unit-minutes of those that run and the wall clock of running them
+    ``units_at_once`` at a time, longest first, one `TRAINING_GROUPS` group at a time
+    (`makespan`, as `report` schedules them), and with two at a time where ``units_at_once``
+    is 1. Units without a figure are counted and named, not guessed."""
+    width = max([len(p.name) for p in planned] + [4])
+    lines = [f"{'unit':{width}s}  {'':5s}  {'tasks':>5s}  {'minutes':>7s}  budget"]
+    for p in planned:
+        mins = "-" if p.kept else ("?" if p.minutes is None else f"{p.minutes:.1f}")
+        lines.append(f"{p.name:{width}s}  {'kept' if p.kept else 'runs':5s}  {p.tasks:5d}  {mins:>7s}  {_budget_text(p.budget)}")
+    run = sorted((p for p in planned if not p.kept), key=lambda p: -EXPECTED_MINUTES.get(p.name, 0.0))
+    known = [p for p in run if p.minutes is not None]
+    unknown = [p.name for p in run if p.minutes is None]
+    total = sum(p.minutes for p in known)
+    lines.append("")
+    lines.append(f"{len(planned) - len(run)} kept, {len(run)} to run: {total:.1f} unit-minutes "
+                 f"({total / 60:.1f} h of one core; each unit's last measured time, comparisons.report.EXPECTED_MINUTES: a two-core AMD EPYC, "
+                 "one torch thread per unit)")
+    for n in sorted({units_at_once, 2} if units_at_once == 1 and len(known) > 1 else {units_at_once}):
+        wall = makespan([p.minutes for p in known], [unit_group(p.name) for p in known], n)
+        lines.append(f"wall clock with --units-at-once {n}: {wall:.1f} min ({wall / 60:.1f} h), longest first, "
+                     "one training group at a time")
+    if unknown:
+        lines.append(f"no measured minutes for {len(unknown)} unit(s) at these settings (other preset, tasks, budget "
+                     f"or device), left out of the sums: {', '.join(unknown)}")
+    return "\n".join(lines)
 
 
 def unit_seconds(record: dict[str, Any]) -> float:

@@ -519,6 +519,60 @@ def test_training_groups_name_report_units_once_and_keep_the_memory_heavy_apart(
     assert rep.unit_group("rank-deficient") is None and rep.unit_group("main-burgers") == rep.unit_group("noise-burgers")
 
 
+def test_makespan_schedules_like_the_local_executor() -> None:
+    """`report.makespan` on known answers: one slot sums; two slots take the jobs in order
+    (3 | 2 + 2 gives 4); a shared group runs its jobs one after another while another fills
+    the other slot; bad input raises ValueError naming what was expected."""
+    from comparisons import report as rep
+
+    assert rep.makespan([3.0, 2.0, 2.0], [None] * 3, 1) == 7.0
+    assert rep.makespan([3.0, 2.0, 2.0], [None] * 3, 2) == 4.0
+    assert rep.makespan([3.0, 2.0, 2.0], [None] * 3, 5) == 3.0
+    assert rep.makespan([3.0, 2.0, 1.0], ["a", "a", None], 2) == 5.0  # 3 then 2 (group a) | 1
+    assert rep.makespan([3.0, 2.0, 1.0], ["a", "a", "a"], 3) == 6.0
+    assert rep.makespan([], [], 2) == 0.0
+    with pytest.raises(ValueError, match="workers must be a positive int"):
+        rep.makespan([1.0], [None], 0)
+    with pytest.raises(ValueError, match="one entry per job"):
+        rep.makespan([1.0, 2.0], [None], 1)
+
+
+def test_report_dry_run_lists_what_would_run_and_writes_nothing(tmp_path, capsys) -> None:
+    """``report --dry-run`` runs and writes nothing (its folder is not created, an earlier
+    page is not cleared), lists each unit with its tasks, budget and expected minutes, and
+    sums the minutes of the units to run: all of them from an empty folder, none that
+    ``--resume`` would keep. Other settings than the page's get no figure."""
+    from comparisons import report as rep
+
+    empty = tmp_path / "none"
+    assert cli.main(["report", "--dry-run", "--out", str(empty), "--units-at-once", "2"]) == 0
+    text = capsys.readouterr().out
+    assert not empty.exists()
+    total = sum(rep.EXPECTED_MINUTES.values())
+    assert f"0 kept, {len(rep.UNITS)} to run: {total:.1f} unit-minutes" in text
+    wall = rep.makespan(sorted(rep.EXPECTED_MINUTES.values(), reverse=True),
+                        [rep.unit_group(u) for u in sorted(rep.EXPECTED_MINUTES, key=lambda u: -rep.EXPECTED_MINUTES[u])], 2)
+    assert total / 2 <= wall < total and f"--units-at-once 2: {wall:.1f} min" in text
+    assert all(line.split()[1] == "runs" for line in text.splitlines()[1:len(rep.UNITS) + 1])
+    readme = " ".join((Path(__file__).resolve().parents[1] / "README.md").read_text().split())
+    assert f"From an empty folder at preset cpu: {total:.1f} unit-minutes, {wall:.1f} min of wall clock two at a time" in readme
+
+    page = tmp_path / "page"
+    settings = rep.unit_settings(rep.select_units(("main-kuramoto",))[0], rep.Context(page, "cpu", [0], 50, 1, 1, None))
+    (page / "units").mkdir(parents=True)
+    (page / "units" / "main-kuramoto.json").write_text(json.dumps({"settings": settings, "code_version": rep.code_version()}))
+    planned = {p.name: p for p in rep.plan(page, units=("main-kuramoto", "sweep"), resume=True)}
+    assert planned["main-kuramoto"].kept and not planned["sweep"].kept
+    assert planned["sweep"].minutes == rep.EXPECTED_MINUTES["sweep"]
+    assert cli.main(["report", "--dry-run", "--resume", "--units", "main-kuramoto,sweep", "--out", str(page)]) == 0
+    assert f"1 kept, 1 to run: {rep.EXPECTED_MINUTES['sweep']:.1f} unit-minutes" in capsys.readouterr().out
+    assert (page / "units" / "main-kuramoto.json").exists() and not (page / "README.md").exists()
+    assert rep.plan(page, units=("sweep",), seeds=[0, 1])[0].minutes == 2 * rep.EXPECTED_MINUTES["sweep"]
+    assert rep.plan(page, units=("sweep",), n_tasks=10)[0].minutes is None
+    smoke = rep.plan(page, preset="smoke", units=("sweep",))
+    assert smoke[0].minutes is None and "no measured minutes for 1 unit(s)" in rep.plan_text(smoke)
+
+
 def test_additions_table_tells_a_whole_shared_training_from_an_initial_one() -> None:
     """The additions footnote: a row that starts from another's round-0 weights runs its own
     GSF rounds; a row that took a whole training (from another unit, `comparisons.trainings`)
