@@ -373,9 +373,11 @@ def _zero_line(summary: dict[str, Any], folder: Path | None = None) -> str:
 
 
 def _zero_control(summary: dict[str, Any], folder: Path | None = None) -> float:
-    """Mean target loss of u = 0 on the summary's tasks (`ControlSystem.tasks` of its seed)."""
+    """Mean target loss of u = 0 on the summary's tasks (`ControlSystem.tasks` of its seed; of
+    the first seed where it ran several, which draws the tasks every seed's models plan)."""
     system = dynamics.make(summary["system"], **summary.get("params", {}))
-    y0, yf = system.tasks(summary["n_tasks"], seed=summary["seed"])
+    seed = summary["seed"][0] if isinstance(summary["seed"], list) else summary["seed"]
+    y0, yf = system.tasks(summary["n_tasks"], seed=seed)
     return float(zero_control(system, y0, yf, folder).mean())
 
 

@@ -398,6 +398,8 @@ def test_report_findings_helpers(tmp_path, monkeypatch) -> None:
     y0, yf = system.tasks(3, seed=5)
     ref = evaluate(system, y0, yf, np.zeros((3, system.horizon, 1)))["target_loss"].mean()
     assert rep._zero_control({"system": "oscillator", "params": system.params, "n_tasks": 3, "seed": 5}) == pytest.approx(ref)
+    # several seeds (results.json's "seed" is then their list) plan the first seed's tasks
+    assert rep._zero_control({"system": "oscillator", "params": system.params, "n_tasks": 3, "seed": [5, 6]}) == pytest.approx(ref)
     # medians come from the saved per-task scores
     (tmp_path / "a" / "controls").mkdir(parents=True)
     np.savez(tmp_path / "a" / "controls" / "sedc.npz", target_loss=np.array([1.0, 2.0, 100.0]), energy=np.ones(3),
