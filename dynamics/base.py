@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import abc
 import hashlib
+import inspect
 import json
+import marshal
 import os
 import warnings
 from pathlib import Path
@@ -42,6 +44,40 @@ def cache_dir() -> Path:
         return Path(os.environ["SEDC_CACHE_DIR"])
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "sedc-toolkit"
+
+
+_PACKAGE_DIGEST: list[str] = []
+
+
+def code_digest(cls: type) -> str:
+    """SHA-256 (hex) of the code a system's data come from: the bytes of every source file of
+    the `dynamics` package (read once per process), and for each class of ``cls``'s method
+    resolution order defined outside it (a user's system) the bytes of its module's file, or
+    where it has none (a class defined in a notebook) the compiled code of its functions.
+    Keys `ControlSystem.cache_key`, so that editing a card or one's own system retires its
+    cached datasets."""
+    if not _PACKAGE_DIGEST:
+        h = hashlib.sha256()
+        for path in sorted(Path(__file__).resolve().parent.glob("*.py")):
+            h.update(path.name.encode() + b"\0" + path.read_bytes())
+        _PACKAGE_DIGEST.append(h.hexdigest())
+    h = hashlib.sha256(_PACKAGE_DIGEST[0].encode())
+    for klass in cls.__mro__:
+        module = klass.__module__
+        if klass is object or module == "dynamics" or module.startswith("dynamics."):
+            continue
+        try:
+            source = Path(inspect.getsourcefile(klass) or "")
+            h.update(module.encode() + b"\0" + source.read_bytes())
+            continue
+        except (OSError, TypeError):
+            pass
+        for name, attr in sorted(vars(klass).items()):
+            for fn in (attr.fget, attr.fset) if isinstance(attr, property) else (getattr(attr, "__func__", attr),):
+                code = getattr(fn, "__code__", None)
+                if code is not None:
+                    h.update(name.encode() + b"\0" + marshal.dumps(code))
+    return h.hexdigest()
 
 
 def _is_torch(*xs: Any) -> bool:
@@ -328,8 +364,15 @@ class ControlSystem(abc.ABC):
         return Trajectories(self.simulate(y0, u), u)
 
     def cache_key(self, kind: str, n: int, seed: int) -> str:
-        """File name of a cached dataset: system, parameters, size and seed."""
-        blob = json.dumps({"name": self.name, "params": self.params}, sort_keys=True, default=float)
+        """File name of a cached dataset, ``{name}-{digest}-{kind}-n{n}-seed{seed}.npz``. The
+        12-hex digest is the SHA-256 of the system's name, ``params``, class, its scalar
+        attributes (``substeps``, a polynomial's power, ...) and `code_digest` of its class, so
+        that a dataset is found again only for the same system built the same way from the
+        same code: an edited ``rhs`` or data distribution draws its data afresh."""
+        state = {k: v.item() if isinstance(v, np.generic) else v for k, v in vars(self).items()
+                 if isinstance(v, (bool, int, float, str, np.integer, np.floating))}
+        blob = json.dumps({"name": self.name, "params": self.params, "class": f"{type(self).__module__}.{type(self).__qualname__}",
+                           "state": state, "code": code_digest(type(self))}, sort_keys=True, default=float)
         digest = hashlib.sha256(blob.encode()).hexdigest()[:12]
         return f"{self.name}-{digest}-{kind}-n{n}-seed{seed}.npz"
 

@@ -29,6 +29,8 @@ class LinearSystem(ControlSystem):
         Control interval in seconds.
     horizon : int
         Number of control intervals T.
+    substeps : int
+        RK4 steps per interval of `simulate` (10, as on every ODE card); ``params`` records it.
     """
 
     name = "linear"
@@ -48,7 +50,7 @@ class LinearSystem(ControlSystem):
         self.A, self.B = A, B
         self.state_dim, self.control_dim = A.shape[0], B.shape[1]
         self.dt, self.horizon, self.substeps = float(dt), int(horizon), int(substeps)
-        self.params = {"A": A.tolist(), "B": B.tolist(), "dt": self.dt, "horizon": self.horizon}
+        self.params = {"A": A.tolist(), "B": B.tolist(), "dt": self.dt, "horizon": self.horizon, "substeps": self.substeps}
 
     def rhs(self, y: Any, u: Any, ns: Any) -> Any:
         """``f(y, u) = A y + B u`` on rows: ``y A^T + u B^T``."""

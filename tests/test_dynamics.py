@@ -110,6 +110,77 @@ def test_dataset_cache_written_and_reused(tmp_path, monkeypatch) -> None:
 
 
 @pytest.mark.parametrize("name", dynamics.names())
+def test_cache_key_is_stable_across_use(name: str) -> None:
+    """A system's cache key does not move when it is used (simulation, tasks), so a dataset
+    written once is found again, and equal systems share it."""
+    system = dynamics.make(name)
+    key = system.cache_key("data", 3, 0)
+    y0, _ = system.tasks(2, seed=0)
+    system.simulate(y0, np.zeros((2, system.horizon, system.control_dim)))
+    assert system.cache_key("data", 3, 0) == key == dynamics.make(name).cache_key("data", 3, 0)
+
+
+def test_cache_key_tells_apart_what_params_leave_out() -> None:
+    """Settings outside ``params`` that change the data (a linear system's substeps, a
+    polynomial oscillator's power) and a different class of the same name give other keys."""
+    from dynamics.oscillator import PolynomialOscillator
+
+    A, B = [[0.0, 1.0], [-1.0, -0.5]], [[0.0], [1.0]]
+    assert dynamics.LinearSystem(A, B).cache_key("data", 5, 0) != dynamics.LinearSystem(A, B, substeps=20).cache_key("data", 5, 0)
+    assert PolynomialOscillator(2).cache_key("data", 5, 0) != PolynomialOscillator(3).cache_key("data", 5, 0)
+
+    class Other(dynamics.LinearSystem):
+        pass
+
+    assert Other(A, B).cache_key("data", 5, 0) != dynamics.LinearSystem(A, B).cache_key("data", 5, 0)
+
+
+def test_editing_ones_own_system_retires_its_cached_data(tmp_path, monkeypatch) -> None:
+    """A system written in one's own module: after its ``rhs`` is edited, ``dataset`` draws
+    the data afresh instead of returning what the old code cached (the cache key holds the
+    module's source, `dynamics.base.code_digest`)."""
+    import importlib
+    import sys
+
+    monkeypatch.setenv("SEDC_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    source = """
+import numpy as np
+from dynamics.base import ControlSystem
+
+
+class Mine(ControlSystem):
+    name = "mine"
+    state_dim, control_dim, horizon, dt = 1, 1, 4, 0.1
+
+    def __init__(self):
+        self.params = {}
+
+    def rhs(self, y, u, ns):
+        return GAIN * y + u
+
+    def _sample_initial(self, rng, n):
+        return rng.uniform(-1, 1, size=(n, 1))
+
+    def _sample_controls(self, rng, n):
+        return rng.standard_normal((n, self.horizon, 1))
+"""
+    module = tmp_path / "mine_system.py"
+    module.write_text("GAIN = -1.0\n" + source)
+    first = importlib.import_module("mine_system").Mine().dataset(3, seed=0)
+    module.write_text("GAIN = +1.0\n" + source)
+    sys.modules.pop("mine_system")
+    importlib.invalidate_caches()
+    edited = importlib.import_module("mine_system").Mine()
+    again = edited.dataset(3, seed=0)
+    sys.modules.pop("mine_system")
+    assert len(list((tmp_path / "cache").glob("mine-*-n3-seed0.npz"))) == 2
+    np.testing.assert_array_equal(first.u, again.u)  # the same draws ...
+    assert not np.allclose(first.y, again.y)  # ... through the edited dynamics
+    np.testing.assert_array_equal(again.y, edited.dataset(3, seed=0, cache=False).y)
+
+
+@pytest.mark.parametrize("name", dynamics.names())
 def test_task_ends_are_reachable_by_the_data_distribution(name: str) -> None:
     system = dynamics.make(name)
     y0, yf = system.tasks(3, seed=0)
