@@ -51,15 +51,16 @@ _PACKAGE_DIGEST: list[str] = []
 
 def code_digest(cls: type) -> str:
     """SHA-256 (hex) of the code a system's data come from: the bytes of every source file of
-    the `dynamics` package (read once per process), and for each class of ``cls``'s method
+    the `dynamics` package and of its data files (the 39-bus constants; read once per process), and for each class of ``cls``'s method
     resolution order defined outside it (a user's system) the bytes of its module's file, or
     where it has none (a class defined in a notebook) the compiled code of its functions.
     Keys `ControlSystem.cache_key`, so that editing a card or one's own system retires its
     cached datasets."""
     if not _PACKAGE_DIGEST:
         h = hashlib.sha256()
-        for path in sorted(Path(__file__).resolve().parent.glob("*.py")):
-            h.update(path.name.encode() + b"\0" + path.read_bytes())
+        root = Path(__file__).resolve().parent
+        for path in sorted([*root.glob("*.py"), *(p for p in (root / "data").rglob("*") if p.is_file())]):
+            h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes())
         _PACKAGE_DIGEST.append(h.hexdigest())
     h = hashlib.sha256(_PACKAGE_DIGEST[0].encode())
     for klass in cls.__mro__:
