@@ -19,16 +19,19 @@
 ``pid``         ``PID(system, preset, seed)`` (not for systems whose controls have no
                 first-order effect at the origin: ``nonaffine_mimo``)
 ``min-energy``  ``MinimumEnergy(system)`` (`LinearSystem` only)
-``linear-mpc``  ``LinearMPC(system, mode="receding", terminal="hard")`` (every system)
+``linear-mpc``  ``LinearMPC(system, mode="receding", terminal="hard")`` (every full-state system)
 ``nmpc``        ``NonlinearMPC(system, mode="receding", preset, seed)`` (systems whose
                 CasADi step is an SX expression, i.e. every ODE card; not ``burgers``,
-                whose folded 1000-substep MX step makes one IPOPT iteration cost tens of
-                seconds, so re-solving at each of its steps is impractical)
-``oracle``      ``NonlinearMPC(system, mode="open-loop", preset, seed)`` (every system)
-``learned-mpc`` ``LearnedMPC(system, preset, seed)`` (every system)
-``bc``          ``BehaviourCloning(system, preset, seed)`` (every system)
-``bppo``        ``BPPO(system, preset, seed)`` (every system)
+                whose folded 1000-substep MX step makes one IPOPT iteration too costly to
+                re-solve at each of its steps)
+``oracle``      ``NonlinearMPC(system, mode="open-loop", preset, seed)`` (every full-state system)
+``learned-mpc`` ``LearnedMPC(system, preset, seed)`` (every full-state system)
+``bc``          ``BehaviourCloning(system, preset, seed)`` (every full-state system)
+``bppo``        ``BPPO(system, preset, seed)`` (every full-state system)
 =============  ==================================================================
+
+None of them applies to an observed system (``jellyfish``, whose controllers see an observation
+smaller than the solver state, `why_not`).
 
 `BehaviourCloning` and `BPPO` are the learned-policy baselines of the seed paper's table; they
 live here, beside `LearnedMPC`, because they import only `dynamics` and are not diffusion models.
@@ -114,6 +117,6 @@ def from_name(name: str, system: ControlSystem, preset: str = "cpu", seed: int =
 
 
 __all__ = [
-    "METHODS", "DataDrivenMinimumEnergy", "GradientOracle", "LearnedMPC", "LinearMPC", "MinimumEnergy", "NonlinearMPC", "PID", "ResidualModel",
+    "BPPO", "BehaviourCloning", "METHODS", "DataDrivenMinimumEnergy", "GradientOracle", "LearnedMPC", "LinearMPC", "MinimumEnergy", "NonlinearMPC", "PID", "ResidualModel",
     "applicable", "continuous_gramian", "discrete_gramian", "from_name", "why_not",
 ]

@@ -44,8 +44,8 @@ class BCConfig:
     """At most this many final-goal rows of the held-out trajectories are evaluated."""
 
 
-#: The three presets: "smoke" (seconds, tests), "cpu" (about a minute on kuramoto with 2000
-#: trajectories on one core), "paper" (BPPO's released behaviour-cloning network, 2 x 1024,
+#: The three presets: "smoke" (tiny, for tests), "cpu" (the toolkit's sizes for one CPU core),
+#: "paper" (BPPO's released behaviour-cloning network, 2 x 1024,
 #: learning rate 1e-4, for a GPU).
 PRESETS: dict[str, BCConfig] = {
     "smoke": BCConfig(hidden=64, layers=2, batch_size=256, max_steps=300, eval_every=50, patience=3),
@@ -94,8 +94,9 @@ class BehaviourCloning:
     final-goal rows; the best validation weights are kept. The Gaussian spread used by `BPPO`
     is the maximum-likelihood one given the mean, ``σ_j = RMS`` of the validation residuals.
 
-    ``plan`` runs the mean policy closed loop against the plant this controller was built with
-    (``system.step``), all tasks in one batch; ``Plan.y_pred`` holds the visited states.
+    ``plan`` runs the mean policy closed loop in ``plant`` (default the system this controller
+    was built with; ``plant.step(y_t, u_t, t)``), all tasks in one batch; ``Plan.y_pred`` holds
+    the visited states.
     Controls are in the system's units, energy and target loss as in `dynamics.metrics`.
 
     ``Plan.info``: ``status`` per task, ``plan_seconds``, and ``training`` (steps, best and

@@ -69,8 +69,7 @@ class BPPOConfig:
     """At most this many held-out (state, final goal) rows for the offline performance estimate."""
 
 
-#: "smoke": seconds (tests); "cpu": about three minutes on kuramoto with 2000 trajectories on
-#: one core; "paper": BPPO's released network sizes (Q 2 x 1024, learning rate 1e-4), for a GPU.
+#: "smoke": tiny, for tests; "cpu": the toolkit's sizes for one CPU core; "paper": BPPO's released network sizes (Q 2 x 1024, learning rate 1e-4), for a GPU.
 PRESETS: dict[str, BPPOConfig] = {
     "smoke": BPPOConfig(q_hidden=64, q_layers=2, q_steps=200, q_batch_size=256, ppo_steps=30, ppo_batch_size=256, value_samples=4, evaluation_rows=500),
     "cpu": BPPOConfig(),
@@ -160,7 +159,8 @@ class BPPO:
     estimates and the TD losses so that this can be checked against re-simulated scores.
 
     ``fit`` never calls the simulator. ``plan`` runs the mean of the last accepted ``π_k``
-    closed loop against the plant (``system.step``), batched over tasks.
+    closed loop in ``plant`` (default the system this controller was built with;
+    ``plant.step(y_t, u_t, t)``), batched over tasks.
 
     ``Plan.info``: ``status`` per task, ``plan_seconds``, ``training`` (the BC diagnostics under
     ``"bc"``; ``target_weight`` λ, ``energy_scale`` Ē, the Q TD losses, ``J_behaviour`` and

@@ -44,8 +44,8 @@ class GradientOracle:
     tolerance : float
         Stop when the gradient's largest component falls below it (``tolerance_grad``).
 
-    ``Plan.info``: ``status`` per task (``"ok"``; ``"failed: …"`` for a non-finite objective,
-    whose controls are then the last finite ones), ``target_loss`` and ``energy`` per task (of
+    ``Plan.info``: ``status`` per task (``"ok"``; ``"failed: …"`` where the last objective was
+    not finite); in every case the controls are the lowest-objective finite iterate seen, ``target_loss`` and ``energy`` per task (of
     the optimised controls, from the same simulator), ``objective`` (per task, the objective
     after each evaluation), ``evaluations`` per task, ``gradient_max`` (per task, the largest
     |∂L/∂u| at the last evaluation: how far from a stationary point it stopped), ``plan_seconds``. ``y_pred`` is the

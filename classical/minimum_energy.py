@@ -96,7 +96,10 @@ class MinimumEnergy:
         return self
 
     def controls(self, y0: np.ndarray, yf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-        """``(u (B, T, M), energy_pred (B,), residual (B,), rank)`` for NumPy tasks (B, N)."""
+        """``(u (B, T, M), energy_pred (B,), residual (B,), rank)`` for NumPy tasks (B, N):
+        with d = yf − A_d^T y0 (the matrix power) and λ = W⁺ d, ``energy_pred`` = dᵀλ (times dt
+        for the discrete Gramian), ``residual`` = ‖W λ − d‖ / ‖d‖ (0 for a reachable d; the
+        caller marks a task unreachable above its tolerance) and ``rank`` the rank of W used."""
         s = self.system
         T, dt = s.horizon, s.dt
         d = (yf - y0 @ self.transition.T).T  # (N, B)

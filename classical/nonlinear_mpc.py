@@ -63,8 +63,8 @@ class NonlinearMPC:
     kept as an MX graph that maps the SX step and its derivatives over the stages, far quicker
     to build than expanding it), the limited-memory (L-BFGS) Hessian for MX models
     (``burgers``, whose step folds 1000 Euler substeps and whose exact Hessian is too costly;
-    there one IPOPT iteration, dominated by the 10 stage Jacobians through 1000 substeps each,
-    takes tens of seconds on a laptop core), MUMPS, no output.
+    there an IPOPT iteration is dominated by the 10 stage Jacobians through 1000 substeps
+    each), MUMPS, no output.
 
     A failed solve does not raise: its IPOPT return status is recorded and the better (by the
     objective, re-simulated in ``system``) of the solver's last iterate and the initial guess

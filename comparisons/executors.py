@@ -139,7 +139,7 @@ def default_threads(cap: int = DEFAULT_THREAD_CAP) -> int:
 
     Why: a torch thread that shares its core with another busy process makes every parallel
     region wait for it, and its siblings spin meanwhile, so a thread count above the idle CPUs
-    runs several times slower than one thread; on idle CPUs more threads help the larger
+    can run slower than one thread (the README's thread table); on idle CPUs more threads help the larger
     networks (burgers). Where the load cannot be read the count is 1, the choice that never
     falls into that trap."""
     busy = busy_cpus()

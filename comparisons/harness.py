@@ -52,8 +52,10 @@ class MethodResult:
     """One method on one seed: per-task scores (or a failure status) and timings.
 
     ``target_loss`` and ``energy`` are (B,) arrays (None when the method failed), ``u`` the
-    applied controls (B, T, M), ``y`` their re-simulation (B, T+1, N); ``plan_seconds`` is the
-    wall time of one ``plan`` call over all B tasks.
+    applied controls (B, T, M), ``y`` their re-simulation (B, T+1, N; on an observed system
+    the observations, (B, T+1, observation_dim)); ``train_seconds`` the seconds of ``fit``
+    (for a shared training, those of the run that trained it); ``plan_seconds`` is the wall
+    time of one ``plan`` call over all B tasks.
     """
 
     name: str
@@ -291,8 +293,8 @@ def save_controls(path: Path, result: MethodResult, y0: np.ndarray, yf: np.ndarr
     as the jellyfish, whose y0 is a 49 153-component flow and whose y an observation
     trajectory), the starts are written once per folder as ``controls/y0.npy`` (float64; the
     same bytes for every method) instead of into each file, and the file keeps ``y_final``,
-    the re-simulated final observations (B, observation_dim), instead of ``y``: a jellyfish
-    method's file is then 1 MB instead of 18. `load_controls` reads both layouts."""
+    the re-simulated final observations (B, observation_dim), instead of ``y`` (the T+1
+    observations, T+1 times the size). `load_controls` reads both layouts."""
     arrays = {"yf": yf}
     observed = y0.shape[-1] != yf.shape[-1]
     if observed:
@@ -699,8 +701,8 @@ def compare(
     """Train every method on ``system.dataset(train_size, seed)`` and score it on the tasks.
 
     ``method_names`` is a list of method names or a comma-separated string (``"sedc,pid"``;
-    ``"all"`` means every method that applies), as on the command line. The tasks ``(y0, yf)``
-    (B, N) are the same for every seed and method; for each seed the training data and the
+    ``"all"`` means every built-in method that applies, `comparisons.methods.resolve`), as on the command line. The tasks ``(y0, yf)``
+    (B, N; yf (B, observation_dim) on an observed system) are the same for every seed and method; for each seed the training data and the
     methods' own seeds change. Methods that differ only in how they plan (``sedc`` and
     ``sedc-cl``) are trained once per seed and share the weights (see `run_method`).
     ``data_transform(data, seed)`` may alter the training data (observation noise, say)

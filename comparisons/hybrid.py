@@ -11,7 +11,7 @@ receding-horizon MPC in closed loop from the measured state, seeded with that pl
   shorter problem (``yf`` once ``t + H ≥ T``). Without a window each solve covers the whole
   remaining horizon to ``yf``, and the plan serves only as the warm start.
 
-Two models, as the issue's two variants: ``model="true"`` runs `classical.NonlinearMPC` in
+Two models: ``model="true"`` runs `classical.NonlinearMPC` in
 receding mode on the nominal model (``nmpc``'s IPOPT, hard terminal), ``model="learned"`` runs
 `classical.LearnedMPC` (``learned-mpc``'s residual MLP fitted to the same data, its L-BFGS).
 

@@ -18,7 +18,10 @@ Applies = Callable[[dynamics.ControlSystem], bool]
 
 @dataclass(frozen=True)
 class Method:
-    """A named method: ``factory(system, preset, seed) -> controller`` and where it applies."""
+    """A named method: ``factory(system, preset, seed) -> controller``, where it applies
+    (``applies(system)``) and its ``family``: ``"classical"``, ``"diffusion"``, ``"hybrid"``
+    (SEDC warm-starting MPC), ``"reference"`` (``gradient-oracle``) or ``"extra"`` (added
+    with `register`; ``all`` leaves the last two out)."""
 
     name: str
     factory: Factory
@@ -122,8 +125,9 @@ def unregister(name: str) -> None:
 
 
 def resolve(spec: str | list[str], system: dynamics.ControlSystem) -> list[str]:
-    """Method names from a comma-separated ``spec`` (or a list); ``all`` means every method
-    that applies to ``system``. Unknown names raise ValueError listing the valid ones; a
+    """Method names from a comma-separated ``spec`` (or a list); ``all`` means every built-in
+    method that applies to ``system`` except the reference family (``gradient-oracle``) and
+    methods added with `register`, which are run by name. Unknown names raise ValueError listing the valid ones; a
     named method that does not apply to ``system`` raises ValueError too."""
     reg = registry()
     names = spec.split(",") if isinstance(spec, str) else list(spec)

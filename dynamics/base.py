@@ -378,11 +378,12 @@ class ControlSystem(abc.ABC):
         return f"{self.name}-{digest}-{kind}-n{n}-seed{seed}.npz"
 
     def dataset(self, n: int, seed: int = 0, cache: bool = True) -> Trajectories:
-        """``n`` training trajectories from the card's data distribution.
+        """``n`` training trajectories from the card's data distribution: `Trajectories` with
+        ``y`` (n, T+1, N) and ``u`` (n, T, M), float64.
 
         Drawn from the data stream of ``seed`` (disjoint from the task stream), simulated in
-        this system, and cached on disk (see `cache_dir`) keyed by system, parameters, ``n``
-        and ``seed``; ``cache=False`` neither reads nor writes the cache. A cache folder that
+        this system, and cached on disk (see `cache_dir`) keyed by system, parameters, code
+        (`cache_key`), ``n`` and ``seed``; ``cache=False`` neither reads nor writes the cache. A cache folder that
         cannot be written (read-only, full) gives a ``RuntimeWarning`` and the data uncached.
         """
         n = self._check_count(n)

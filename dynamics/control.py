@@ -25,7 +25,10 @@ class Plan:
         The controls actually applied (for a closed-loop controller, those its loop produced
         against the plant). Evaluation re-simulates these in the true system.
     y_pred : (B, T+1, N) float64 or None
-        The controller's own predicted states (a model's forecast), if it has one.
+        The states the controller reports with its controls, if any: an open-loop
+        controller's forecast through its model, the trajectory a closed-loop controller's
+        loop met in the plant (PID, receding `LinearMPC` / `NonlinearMPC`, `LearnedMPC`,
+        BC, BPPO), or a diffusion model's generated plan. Evaluation never reads it.
     info : dict
         Per-method diagnostics: solver status per task, timings, iterations, ...
     """
@@ -44,5 +47,8 @@ class Controller(Protocol):
         ...
 
     def plan(self, y0: np.ndarray, yf: np.ndarray) -> Plan:
-        """Controls that steer each ``y0[b]`` (B, N) to ``yf[b]`` (B, N) over the horizon."""
+        """Controls that steer each ``y0[b]`` (B, N) to ``yf[b]`` (B, N, or the system's
+        ``observation_dim`` on an observed system) over the horizon: a `Plan` with ``u``
+        (B, T, M). A closed-loop controller also takes ``plant`` (a `Plant` or
+        `ControlSystem`, default the system it was built with) and runs its loop there."""
         ...

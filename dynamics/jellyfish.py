@@ -349,7 +349,7 @@ class Jellyfish(ControlSystem):
         """Data trajectories of given curves (`curves`): from rest at ``theta[:, 0]``, the
         ``warmup`` intervals discarded; returns full starts ``x0`` (k, N), observations
         (k, T+1, 3073) and the recorded controls (k, T, 1), float64. Simulated ``batch`` at a
-        time (small batches are the fastest per trajectory on a CPU core)."""
+        time."""
         k = theta.shape[0]
         x0 = np.empty((k, self.state_dim))
         obs = np.empty((k, self.horizon + 1, self.observation_dim))

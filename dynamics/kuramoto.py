@@ -15,7 +15,7 @@ class Kuramoto(ControlSystem):
 
         dθ_i/dt = ω + γ [sin(θ_{i-1} - θ_i) + sin(θ_{i+1} - θ_i)] + u_i
 
-    State: the n phases in rad (all angle-valued); control: n torques in rad/s.
+    State: the n phases in rad (all angle-valued); control: n frequency inputs in rad/s.
     Defaults n = 8, γ = 1, ω = 0, T = 15 intervals of dt = 0.1 s, RK4 with 10 substeps.
     Data: ``θ0 ~ N(0, I)``, ``u ~ N(0, 2 I)`` per interval (standard deviation √2).
 

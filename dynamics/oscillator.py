@@ -37,6 +37,10 @@ class PolynomialOscillator(ControlSystem):
         Power of the nonlinearity (2: quadratic, 3: cubic).
     c : float
         Its coefficient (0.5 on the cards).
+    dt : float
+        Control interval in seconds (RK4 with 10 substeps per interval).
+    horizon : int
+        Number of control intervals T.
     """
 
     state_dim, control_dim = 2, 1
@@ -45,7 +49,7 @@ class PolynomialOscillator(ControlSystem):
         _check_timing(dt, horizon, 10)
         self.p, self.c = int(p), float(c)
         self.dt, self.horizon = float(dt), int(horizon)
-        self.params = {"c": self.c, "dt": self.dt, "horizon": self.horizon}
+        self.params = {"p": self.p, "c": self.c, "dt": self.dt, "horizon": self.horizon}
 
     def rhs(self, y: Any, u: Any, ns: Any) -> Any:
         """``f(x, u) = (x2, -x1 - 0.5 x2 + c x1^p + u)``: (B, 2) from ``x`` (B, 2), ``u`` (B, 1)."""
@@ -66,6 +70,7 @@ class QuadraticOscillator(PolynomialOscillator):
 
     def __init__(self, c: float = 0.5, dt: float = 0.1, horizon: int = 20) -> None:
         super().__init__(2, c, dt, horizon)
+        del self.params["p"]  # fixed by the card: params rebuild it through make(name, **params)
 
 
 class CubicOscillator(PolynomialOscillator):
@@ -75,3 +80,4 @@ class CubicOscillator(PolynomialOscillator):
 
     def __init__(self, c: float = 0.5, dt: float = 0.1, horizon: int = 20) -> None:
         super().__init__(3, c, dt, horizon)
+        del self.params["p"]  # fixed by the card: params rebuild it through make(name, **params)

@@ -16,7 +16,7 @@ class Pendulum(ControlSystem):
         θ'' = (g / L) sin θ - (μ / L) θ' + u / (m L²)
 
     State (θ [rad], θ' [rad/s]); control u a torque [N m]. Defaults g = 9.81 m/s², L = 1 m,
-    m = 1 kg, μ = 0.1, T = 128 intervals of dt = 0.01 s, RK4 with 10 substeps.
+    m = 1 kg, μ = 0.1 m/s (μ / L the damping rate in 1/s), T = 128 intervals of dt = 0.01 s, RK4 with 10 substeps.
     Data: ``θ0, θ'0 ~ U(-1, 1)``, ``u ~ U(-0.5, 0.5)`` per interval.
     """
 

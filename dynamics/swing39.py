@@ -109,7 +109,9 @@ class Swing39(ControlSystem):
         return ns.cat([om, acc])
 
     def rhs(self, y: Any, u: Any, ns: Any) -> Any:
-        """The swing equations on the pre-fault network (the controlled plant)."""
+        """The swing equations on the pre-fault network (the controlled plant): dy/dt (B, 18)
+        from the state ``y`` (B, 18: the 9 δθ in rad, then the 9 ω in rad/s) and the
+        controls ``u`` (B, 9: mechanical power inputs of generators 2–10, p.u.)."""
         return self._field(y, u, ns, "prefault")
 
     # ------------------------------------------------------------------ fault scenarios

@@ -3,7 +3,7 @@
 Three presets fill it (`PRESETS`); keyword overrides replace single fields:
 
 * ``smoke``: seconds; tiny networks and few steps, for tests and smoke runs.
-* ``cpu``: minutes on a laptop CPU; the toolkit's sizes for every system (pendulum with
+* ``cpu``: the toolkit's sizes for a CPU for every system (pendulum with
   T = 128, burgers with N = M = 128).
 * ``paper``: the seed paper's sizes (Appendix C): U-Net widths {1, 2, 4} × D (D the diffused
   channels per time step, N with DSD), time embedding 32, condition embedding N, batch 32,
@@ -12,8 +12,8 @@ Three presets fill it (`PRESETS`); keyword overrides replace single fields:
 
 Presets fix sizes and budgets, and a preset can give a system its own budget
 (`SYSTEM_BUDGETS`: preset ``cpu`` trains kuramoto and the pendulum with shorter budgets and samples
-kuramoto, the pendulum and burgers with 10 strided steps, where measurement put the accuracy
-within the speed issue's bar); the *method* (`sedc.METHODS`) fixes what the model does. The toolkit's additions to the
+kuramoto, the pendulum and burgers with 10 strided steps; docs/benchmarks.md gives what
+`bench/speed.py` measured for each); the *method* (`sedc.METHODS`) fixes what the model does. The toolkit's additions to the
 published method are named switches here (`sedc.methods.PAPER_VALUES` says which fields each one
 owns): the inverse model (``inverse_model``), the guidance form
 (``guidance``), the final guidance steps (``guidance_final_steps``), the consistency projection
@@ -45,7 +45,9 @@ GSF_VALIDATIONS = ("mixed", "latest")
 #: Inverse models: 'ar-mlp' (the paper's autoregressive MLP on the standardized pair
 #: (y_t, y_{t+1})), 'features' (transition features, a closed-form least-squares part and an
 #: autoregressive MLP on the residual, `sedc.inverse`), 'field-conv' (a convolution over the grid
-#: of a 1-D field system) and 'auto' ('field-conv' for a field system, else 'features').
+#: of a 1-D field system), 'frame-conv' (a 2-D convolution over an observed image frame,
+#: ``system.frames``: the jellyfish) and 'auto' ('frame-conv' for a system with frames,
+#: 'field-conv' for a 1-D field system, else 'features'; `sedc.inverse.resolve_inverse_model`).
 INVERSE_MODELS = ("auto", "ar-mlp", "features", "field-conv", "frame-conv")
 #: Activations of the 'features' inverse model (`SEDCConfig.inverse_activation`).
 INVERSE_ACTIVATIONS = ("relu", "silu")
@@ -97,7 +99,7 @@ class SEDCConfig:
     inverse_layers: int = 3
     """Hidden layers of the MLP inverse models' trunk."""
     inverse_activation: str = "silu"
-    """Activation of the toolkit's 'features' inverse model: 'silu' (x·sigmoid(x), whose units cannot die) or 'relu' (`sedc.InverseDynamics`; README: with ReLU the last trunk layer died in the joint training on kuramoto). The paper's 'ar-mlp' is ReLU."""
+    """Activation of the toolkit's 'features' inverse model: 'silu' (x·sigmoid(x), whose units cannot die) or 'relu' (`sedc.InverseDynamics`; the README's SiLU-against-ReLU table compares them). The paper's 'ar-mlp' is ReLU."""
     inverse_steps: int = 4000
     """Extra steps of the inverse model alone after the joint training (the toolkit's; the paper trains it jointly only, 0)."""
     inverse_batch: int = 2048
@@ -329,10 +331,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 #: (`make_config` with ``system``). Preset ``cpu`` trains kuramoto and the pendulum for 1000
 #: diffusion and 500 inverse-model steps and fine-tunes each GSF round for at most 100 steps on
 #: 200 plans, and samples every system here with 10 of K's steps (`SEDCConfig.sampling_steps`);
-#: burgers keeps the preset's training and takes 150 plans per round. Each entry is there because
-#: `bench/speed.py` measured it on 50 tasks within the speed issue's accuracy bar against that
-#: issue's starting revision at the full preset (docs/benchmarks.md, which also says what each
-#: gives up against the full preset of this code); a system without an entry (swing39, the
+#: burgers keeps the preset's training and takes 150 plans per round. What each entry gives up
+#: against the full preset, as `bench/speed.py` measured it on 50 tasks, is in docs/benchmarks.md;
+#: a system without an entry (swing39, the
 #: oscillators, rank_deficient, nonaffine_mimo, the jellyfish, any new one) trains on the preset
 #: as it stands. Pass the preset's values as overrides to train on its full budget.
 SYSTEM_BUDGETS: dict[str, dict[str, dict[str, Any]]] = {

@@ -153,15 +153,25 @@ def p_sample_loop(
         ``"x0-fista"``: descent steps at the last step k = 0; None: ``guidance_steps``.
     guidance : "paper" | "x0-fista"
         The form of eq. (5) (`sedc.guidance`).
+    device : str or torch.device
+        Where the noise is drawn and the process runs.
+    progress : bool
+        A tqdm bar over the diffusion steps.
     init, start_step : (B, L, D) tensor and int, or both None
         Partial reverse process (SDEdit-style, RDM's "replan with future context"): start from
         x^s = q_sample(init, s, z), eq. (2), with z drawn from ``generator``, and run the steps
-        k = s, …, 0 only. None: the full process from x^K ~ N(0, I) (the same draws as before).
+        k = s, …, 0 only. None: the full process from x^K ~ N(0, I), x^K the generator's first draw.
 
     project : x -> x, or None
         Applied to every clean estimate x̂0 after inpainting and after each guidance step
         (`sedc.consistency`: the nearest plan that satisfies the learned transition
         constraints); it must keep the inpainted entries. None: no projection.
+    final_method : "fista" | "lbfgs"
+        How the ``final_guidance_steps`` at k = 0 descend (``"x0-fista"`` only): the
+        accelerated steps of the other diffusion steps (`sedc.guidance.AcceleratedDescent`) or
+        L-BFGS on the same objective (`sedc.guidance.LimitedMemoryBFGS`).
+    final_only : bool
+        With ``final_guidance_steps``: guide at k = 0 only, no descent steps at k > 0.
 
     Returns
     -------

@@ -85,7 +85,7 @@ class AcceleratedDescent:
     quadratic upper model holds, ``J(p) ≤ J(y) + ⟨∇J(y), p − y⟩ + ‖p − y‖²/(2λ)``; if
     ``J(p) > J(x)`` keep x and drop the momentum (restart). Each step starts at
     ``λ = min(scale, 4 λ_prev)``, so λ follows the cost's curvature, which differs by orders of
-    magnitude between systems (pendulum, dt = 0.01: about 2^-14 of λ = 1), without forty
+    magnitude between systems, without forty
     evaluations at every step. After the first trial, J is evaluated again only on the samples
     whose trial failed: J must be per sample (J(x)[b] depends on x[b] alone), as the energy of a
     plan's controls is, so a sample needing many halvings does not make the whole batch pay. ``condition`` (inpainting, and the constraint projection when

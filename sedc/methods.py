@@ -8,7 +8,8 @@ named additions of `ADDITIONS`, each a group of `SEDCConfig` fields whose paper 
 
 * ``inverse``: the inverse model: the paper's autoregressive MLP (64 hidden, ReLU, on
   (y_t, y_{t+1}), trained jointly only) → transition features, a closed-form least-squares part
-  and a wider trunk trained on for ``inverse_steps`` (``field-conv`` on a 1-D field);
+  and a wider trunk trained on for ``inverse_steps`` (``field-conv`` on a 1-D field,
+  ``frame-conv`` on an observed image frame);
 * ``guidance``: the paper's mean shift with λ from {0.1, 0.01, 0.001} (`paper_guidance_scale`)
   → accelerated steps on the clean estimate (``x0-fista``, λ = the preset's);
 * ``projection``: the consistency projection onto the transition constraints learned from the data;
@@ -188,7 +189,7 @@ def count_parameters(system: dynamics.ControlSystem, preset: str, **overrides: A
 def match_parameters(system: dynamics.ControlSystem, preset: str, reference: dict[str, Any], own: dict[str, Any]) -> dict[str, Any]:
     """``unet_base`` for the configuration ``reference ∪ own`` whose trainable parameters come
     nearest to those of ``reference`` (bisection over the base width: the count grows with it);
-    returns ``{"unet_base": b}``, or ``{}`` when ``own`` changes nothing that matters."""
+    returns ``{"unet_base": b}``."""
     target = count_parameters(system, preset, **reference)
     cfg = {**reference, **own}
     count = lambda b: count_parameters(system, preset, **{**cfg, "unet_base": b})  # noqa: E731
