@@ -13,7 +13,8 @@
 # The damped oscillator `dy/dt = A y + B u`, `A = [[0, 1], [-1, -0.5]]`, `B = [[0], [1]]`,
 # is steered from `y0` to `yf` in `t_f = T dt = 2 s` with the least energy
 # `J = Σ_t dt ‖u_t‖²`. The reachability Gramian `W` gives the control, its minimum energy
-# `J* = dt dᵀ W⁻¹ d` (`d = yf − A_dᵀ y0`) and, from its eigenvalues, the bounds
+# `J* = dt dᵀ W⁻¹ d` (`d = yf − A_d^T y0`, with `A_d^T` the T-th power of `A_d`, T = 20 the
+# number of intervals; `ᵀ` marks a transpose) and, from its eigenvalues, the bounds
 # `dt ‖d‖² / λ_max ≤ J* ≤ dt ‖d‖² / λ_min`. The continuous-time textbook solution (Gramian
 # by Van Loan's block exponential) is compared with the exact zero-order-hold one.
 #

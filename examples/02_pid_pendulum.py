@@ -56,7 +56,8 @@ tune_seconds = time.perf_counter() - t0
 Kp, Ki, Kd = pid.gains
 u_lim = float(pid.u_limit[0])
 print(f"pendulum: g = {g} m/s², L = {L} m, m = {m} kg, μ = {mu}; T = {pendulum.horizon} steps of dt = {pendulum.dt} s")
-print(f"PID tuned (preset {preset}) in {tune_seconds:.2f} s on {len(data)} training trajectories: "
+print(f"PID tuned (preset {preset}) in {tune_seconds:.2f} s on {min(classical.pid.TUNING[preset][0], len(data))} "
+      f"start/target pairs drawn from the {len(data)} training trajectories (which set the torque limit): "
       f"ω = {pid.tuned['omega']:.3f} rad/s, ζ = {pid.tuned['zeta']:.3f}, κ = {pid.tuned['kappa']:.3f}")
 print(f"gains: Kp = {Kp:.3f} 1/s², Ki = {Ki:.3f} 1/s³, Kd = {Kd:.3f} 1/s (commanded θ'' = Kp e + Ki ∫e − Kd θ'; "
       f"u = {float(pid.G[0, 0]):.3f} · θ''); torque limit ±{u_lim:.3f} N m")

@@ -123,8 +123,10 @@ print(f"  receding horizon cuts the target loss by {ev_ol_real['target_loss'].me
 # %% [markdown]
 # ## Solve time against the number of shooting intervals
 #
-# The final time `t_f = 1.28 s` is kept and `dt = t_f / T` varied: the NLP has `T (N + M)`
-# unknowns and IPOPT's sparse factorisation keeps the time per iteration roughly linear in `T`.
+# The final time `t_f = 1.28 s` is kept and `dt = t_f / T` varied: the NLP has `(T + 1) N + T M`
+# unknowns (the states at all T + 1 points and the controls of the T intervals: `3 T + 2` for
+# the pendulum, N = 2, M = 1) and `(T + 2) N` equality constraints (start, T defects, target),
+# and IPOPT's sparse factorisation keeps the time per iteration roughly linear in `T`.
 
 # %%
 horizons = [32, 64] if args.smoke else [32, 64, 128, 256, 512]

@@ -73,8 +73,10 @@ t0 = time.perf_counter()
 model.fit(data)
 train_seconds = time.perf_counter() - t0
 h = model.history["train"]
-print(f"SEDC ({model.num_parameters()['total']} parameters, K = {model.config.diffusion_steps} diffusion steps) "
-      f"trained in {train_seconds:.1f} s: {h['steps']} joint steps, validation diffusion loss {h['val_loss_diffusion']:.3f}, "
+print(f"SEDC ({model.num_parameters()['total']} parameters, K = {model.config.diffusion_steps} diffusion steps, "
+      f"sampled on {model.config.sampling_steps or model.config.diffusion_steps} of them) "
+      f"trained in {train_seconds:.1f} s: {h['steps']} joint steps and {model.config.inverse_steps} of the inverse model alone, "
+      f"validation diffusion loss {h['val_loss_diffusion']:.3f}, "
       f"inverse model RMSE {h['inverse_control_rmse']:.3f} rad/s on held-out true trajectories")
 for r in model.history["gsf"]:
     print(f"  GSF round {r['round']}: {r['generated']} guided plans, mean energy {r['energy']:.3f} rad²/s, "

@@ -13,8 +13,9 @@
 # On a linear system the optimal control problem has a closed-form answer, so a learned
 # controller can be checked exactly. For `y_{t+1} = A_d y_t + B_d u_t` (the damped oscillator,
 # zero-order hold) the minimum-energy control from `y0` to `yf` is
-# `u*_t = B_dᵀ (A_dᵀ)^{T−1−t} W⁻¹ (yf − A_d^T y0)` and its optimal state trajectory is
-# linear in the boundary states: `y*_t = Φ_t y0 + Ψ_t yf`. SEDC's dual-mode decomposition
+# `u*_t = B_dᵀ (A_dᵀ)^{T−1−t} W⁻¹ (yf − A_d^T y0)` (`A_d^T` the T-th power of `A_d`, `A_dᵀ` its
+# transpose) and its optimal state trajectory is linear in the boundary states:
+# `y*_t = Φ_t y0 + Ψ_t yf`. SEDC's dual-mode decomposition
 # (DMD) has a linear mode `O1 = C1 · y_c` with `y_c = f_c([y0, yf])` linear: a structure
 # that can represent `y*` exactly. `sedc-linear` keeps O1 alone.
 #

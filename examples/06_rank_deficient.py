@@ -140,8 +140,9 @@ for label, switches in VARIANTS:
         print(f"{label}: control null space the plant cannot see, read from the training data: {model.control_null_space()[:, 0].round(4)}")
     if dsd:
         h = model.history["train"]
-        extra = (f"; inverse model RMSE on true transitions {h['inverse_control_rmse']:.3f}, "
-                 f"of which the unidentifiable part √mean(((u1 − u2)/2)²) of the data is {floor:.3f}")
+        extra = (f"; inverse model RMSE {h['inverse_control_rmse']:.3f} on the true transitions of the {h['val_size']} "
+                 f"held-out trajectories, against the unidentifiable part √mean(((u1 − u2)/2)²) = {floor:.3f} over all "
+                 f"{len(data)} training trajectories (√(1/2) ≈ 0.707 for the distribution)")
     print(f"{label}: trained in {fit_s:.1f} s{extra}")
 print("method                            J / J*    null-space share of J   mean |u1 − u2|   corr(u1, u2)   target loss")
 print(f"{'(training data)':32s}  {'':7s}   {(jn_data / (jr_data + jn_data)).mean():18.4f}   {np.abs(data.u[..., 0] - data.u[..., 1]).mean():14.4f}   "

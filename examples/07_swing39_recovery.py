@@ -71,10 +71,12 @@ print(f"without control the swings persist: max |ω| over t = {long.horizon * dt
 # ## A PD designed for damping
 #
 # With the outputs `q = δθ` the toolkit's PID commands `v ≈ q''` and applies `u = G v`,
-# `G = diag(M_i)`: `u_i = M_i (−Kp δθ_i − Kd ω_i)` adds stiffness `Kp` and damping `Kd` per
-# unit inertia. Asking for damping ratio `ζ = 0.7` and a 2 % settling time `4/(ζ ω_n)` of
-# `0.9 t_f` gives `Kp = ω_n²`, `Kd = 2 ζ ω_n` (the network's own synchronising terms add to
-# the stiffness).
+# `G = diag(M_i)`: `u_i,t = clip(M_i (−Kp δθ_i,t − Kd (δθ_i,t − δθ_i,t−1)/dt), ±u_limit)`
+# (backward difference on the measured angles, 0 at t = 0; `u_limit` 10× the data's largest
+# |u|). The difference quotient is the mean of `ω_i` over the last interval, so this is
+# `u_i ≈ M_i (−Kp δθ_i − Kd ω_i)`: stiffness `Kp` and damping `Kd` per unit inertia. Asking
+# for damping ratio `ζ = 0.7` and a 2 % settling time `4/(ζ ω_n)` of `0.9 t_f` gives
+# `Kp = ω_n²`, `Kd = 2 ζ ω_n` (the network's own synchronising terms add to the stiffness).
 
 # %%
 data = system.dataset(n_train, seed=0)

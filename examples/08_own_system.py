@@ -22,7 +22,7 @@
 # through an actuator that saturates smoothly at ±a. PID, the true-model optimum (the
 # "oracle", `classical.NonlinearMPC` open loop) and SEDC learn or solve it from scratch.
 #
-# Run: `python examples/08_own_system.py [--smoke] [--out FOLDER]`
+# Run: `python examples/08_own_system.py [--smoke] [--out FOLDER] [--seed S]`
 
 # %%
 import argparse

@@ -3,11 +3,15 @@ state plan onto them.
 
 With M controls acting on an N-dimensional state through an input map of rank r < N, one
 step can move the state freely only in r directions; in the other ``c = N − r`` the next state
-is (nearly) a function of the current one. For a mechanical system these are the kinematic
-rows ``θ_{t+1} ≈ θ_t + dt·θ̇_t``, linear in the state. A diffused state plan need not satisfy
-them, and the inverse model, trained on consistent transitions only, turns a violation into a
-control the plant cannot follow (the plan ends at the target, the plant does not) or into a
-large one.
+is (nearly) a function of the current one. For a mechanical system whose controls act on the
+accelerations these are kinematic rows: under zero-order hold a control that adds the
+acceleration ``a`` moves ``θ̇`` by ``dt·a`` and ``θ`` by ``(dt²/2)·a`` (to leading order), so the
+control-free combination is, to O(dt³), the trapezoidal rule
+``θ_{t+1} − θ_t = (dt/2)(θ̇_t + θ̇_{t+1})``, not the Euler step ``θ_{t+1} = θ_t + dt·θ̇_t``
+(whose error contains ``(dt²/2)·a``). No form is assumed: the rows are fitted from the data as
+below, linear in the state. A diffused state plan need not satisfy them, and the inverse
+model, trained on consistent transitions only, turns a violation into a control the plant
+cannot follow (the plan ends at the target, the plant does not) or into a large one.
 
 `sedc.actuation.ActuationStructure.estimate` learns the constraints from the training
 transitions in standardized state coordinates ``x``: least squares ``x_{t+1} ≈ A x_t + b``
