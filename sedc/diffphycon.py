@@ -112,7 +112,7 @@ def prior_weight_schedule(K: int, kind: str = "sigmoid-flip") -> torch.Tensor:
         return torch.ones(K, dtype=torch.float64)
     n, start, end, tau = 1000, -3.0, 3.0, 1.0
     s = torch.linspace(0, 1, n + 1, dtype=torch.float64)
-    v_start, v_end = torch.sigmoid(torch.tensor(start / tau)), torch.sigmoid(torch.tensor(end / tau))
+    v_start, v_end = (torch.sigmoid(torch.tensor(v / tau, dtype=torch.float64)) for v in (start, end))
     abar = (-torch.sigmoid((s * (end - start) + start) / tau) + v_end) / (v_end - v_start)
     betas = (1 - abar[1:] / abar[:-1]).clamp(0, 0.999)
     t = torch.round(torch.arange(K, dtype=torch.float64) * (n - 1) / max(K - 1, 1)).long()

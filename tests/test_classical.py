@@ -68,6 +68,30 @@ def test_minimum_energy_pseudo_inverse_for_singular_gramian() -> None:
     np.testing.assert_allclose(plan.u, np.full((1, 10, 1), 1.0), rtol=1e-12)  # least norm reaching y1 = 1
 
 
+def test_controller_settings_are_checked_at_construction() -> None:
+    """Unknown modes and terminals, a terminal weight that is not positive and a zero
+    tolerance are refused when the controller is built, each ValueError naming what it
+    expects; `LearnedMPC.fit` refuses fewer than 3 trajectories (its train/validation/test
+    split) before training anything."""
+    osc, pendulum = dynamics.make("oscillator"), dynamics.make("pendulum")
+    for ctrl, system in ((LinearMPC, osc), (NonlinearMPC, pendulum)):
+        with pytest.raises(ValueError, match="mode must be 'open-loop' or 'receding'; got 'bad'"):
+            ctrl(system, mode="bad")
+        with pytest.raises(ValueError, match="terminal must be 'hard' or 'soft'; got 'loose'"):
+            ctrl(system, terminal="loose")
+        for weight in (0.0, -1.0, float("nan")):
+            with pytest.raises(ValueError, match=f"terminal_weight must be positive; got {weight}"):
+                ctrl(system, terminal_weight=weight)
+    with pytest.raises(ValueError, match="mode must be 'discrete' or 'continuous'; got 'bad'"):
+        MinimumEnergy(osc, mode="bad")
+    for tolerance in (0.0, -1e-12):
+        with pytest.raises(ValueError, match=f"tolerance must be positive; got {tolerance}"):
+            classical.GradientOracle(osc, tolerance=tolerance)
+    data = osc.dataset(2, seed=0, cache=False)
+    with pytest.raises(ValueError, match=r"LearnedMPC.fit needs at least 3 trajectories \(train/validation/test\); got 2"):
+        LearnedMPC(osc, preset="smoke").fit(data)
+
+
 def test_minimum_energy_refuses_nonlinear_systems() -> None:
     with pytest.raises(ValueError, match="LinearSystem"):
         MinimumEnergy(dynamics.make("pendulum"))
@@ -141,10 +165,26 @@ def test_linear_mpc_receding_relinearizes_nonlinear_plants() -> None:
 
 
 def test_linear_mpc_records_fallback_for_uncontrollable_linearization() -> None:
+    """On nonaffine_mimo the linearization at u = 0 has ∂f/∂u = 0, so the model's input map
+    (B_d, hence Γ) is 0: the closest reachable terminal is the free response, the least-norm
+    control is u = 0 exactly, the status says ``projected``, and y_pred is the affine model's
+    free response y_{t+1} = A_d y_t + c_d from y0 (the linear model's prediction, which differs
+    from the nonlinear ``simulate(y0, 0)``)."""
     system = dynamics.make("nonaffine_mimo")  # ∂f/∂u = 0 at u = 0
     y0, yf = system.tasks(2, seed=0)
-    plan = LinearMPC(system).plan(y0, yf)
+    mpc = LinearMPC(system)
+    plan = mpc.plan(y0, yf)
     assert plan.info["status"] == ["projected"] * 2 and np.all(np.isfinite(plan.u))
+    assert plan.info["inexact_steps"] == [1, 1]
+    np.testing.assert_array_equal(plan.u, np.zeros((2, system.horizon, system.control_dim)))
+    for b in range(2):
+        Ad, Bd, cd = mpc.model(y0[b])
+        np.testing.assert_array_equal(Bd, 0.0)
+        free = [y0[b]]
+        for _ in range(system.horizon):
+            free.append(Ad @ free[-1] + cd)
+        np.testing.assert_allclose(plan.y_pred[b], np.array(free), rtol=0, atol=1e-12)
+    assert not np.allclose(plan.y_pred, system.simulate(y0, np.zeros_like(plan.u)))
 
 
 # ---------------------------------------------------------------------------- NonlinearMPC

@@ -161,8 +161,20 @@ def test_noise_and_swing(tmp_path) -> None:
 
 
 def test_linear_check(tmp_path) -> None:
+    """linear-check scores SEDC per GSF round on the run's tasks, and its reference row is the
+    analytic minimum energy of those tasks: the mean of `classical.MinimumEnergy`'s Gramian
+    energy dᵀW⁺d·dt on the default system (oscillator) and seed's first 3 tasks. Its worker
+    processes give the same table."""
+    from classical import MinimumEnergy
+
     _run(["linear-check", "--preset", "smoke", "--tasks", "3", "--out", str(tmp_path / "l")])
     table = json.loads((tmp_path / "l" / "results.json").read_text())
+    assert (table["system"], table["n_tasks"]) == ("oscillator", 3)
+    system = dynamics.make(table["system"], **table["params"])
+    y0, yf = system.tasks(3, seed=table["seed"])
+    star = MinimumEnergy(system).plan(y0, yf)
+    assert table["min_energy"]["energy"] == pytest.approx(float(star.info["energy_pred"].mean()), rel=1e-12)
+    assert table["min_energy"]["energy"] == pytest.approx(float(system.energy(star.u).mean()), rel=1e-12)
     rounds = table["variants"]["sedc"]["rounds"]
     assert len(rounds) >= 2 and all(r["J_over_Jstar"] > 0 for r in rounds)
     for r in rounds:

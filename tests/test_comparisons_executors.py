@@ -477,6 +477,16 @@ def _blas_threads() -> set[int]:
     return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
 
 
+def _assert_blas_threads(n: int) -> None:
+    """Every BLAS pool threadpoolctl finds runs ``n`` threads. An install may have none it can
+    see (a NumPy built on a BLAS threadpoolctl does not know, such as Apple's Accelerate, or on
+    no BLAS): there the check is skipped, visibly, rather than passed."""
+    pools = _blas_threads()
+    if not pools:
+        pytest.skip("threadpoolctl finds no BLAS pool in this install: nothing to check")
+    assert pools == {n}, pools
+
+
 @pytest.fixture
 def restored_threads():
     """Torch's thread count and the BLAS pools as they were before the test."""
@@ -505,11 +515,14 @@ def test_set_threads_limits_torch_and_numpys_blas_and_refuses_a_bad_count(restor
     process, as torch's threads did."""
     import torch
 
-    executors.set_threads(1)
-    assert torch.get_num_threads() == 1 and _blas_threads() <= {1}
     for bad in (0, -1, 1.5, True, "2"):
         with pytest.raises(ValueError, match="threads must be a positive int"):
             executors.set_threads(bad)
+    executors.set_threads(2)  # a count other than the one checked below, so that the call is seen to act
+    assert torch.get_num_threads() == 2
+    executors.set_threads(1)
+    assert torch.get_num_threads() == 1
+    _assert_blas_threads(1)
 
 
 def test_the_command_lines_thread_count_reaches_blas(restored_threads) -> None:
@@ -518,4 +531,5 @@ def test_the_command_lines_thread_count_reaches_blas(restored_threads) -> None:
     import torch
 
     assert cli.set_threads(argparse.Namespace(threads=1, jobs=1, preset="cpu")) == 1
-    assert torch.get_num_threads() == 1 and _blas_threads() <= {1}
+    assert torch.get_num_threads() == 1
+    _assert_blas_threads(1)

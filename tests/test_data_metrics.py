@@ -57,6 +57,34 @@ def test_trajectories_reject_mismatched_shapes() -> None:
         dynamics.Trajectories(np.zeros((3, 5)), np.zeros((3, 4, 1)))
 
 
+def test_trajectories_refuse_bad_start_states() -> None:
+    """``x0`` must hold one full start state per trajectory, (n, N_state); a dataset with start
+    states and one without cannot be concatenated (the result would hold starts for only some
+    rows). Each ValueError names what was expected."""
+    y, u = np.zeros((3, 6, 2)), np.zeros((3, 5, 1))
+    with pytest.raises(ValueError, match=r"Trajectories needs x0 of shape \(n, N_state\) with n = 3; got \(2, 4\)"):
+        dynamics.Trajectories(y, u, x0=np.zeros((2, 4)))
+    with pytest.raises(ValueError, match=r"Trajectories needs x0 of shape \(n, N_state\) with n = 3; got \(3,\)"):
+        dynamics.Trajectories(y, u, x0=np.zeros(3))
+    with_x0, without = dynamics.Trajectories(y, u, x0=np.ones((3, 4))), dynamics.Trajectories(y, u)
+    for a, b in ((with_x0, without), (without, with_x0)):
+        with pytest.raises(ValueError, match="concat needs both datasets with full start states x0, or neither"):
+            a.concat(b)
+    np.testing.assert_array_equal(with_x0.concat(with_x0).x0, np.ones((6, 4)))
+
+
+@pytest.mark.parametrize("backend", [np.asarray, torch.as_tensor])
+def test_metrics_refuse_mismatched_shapes(backend) -> None:
+    """`target_loss` needs y_T and yf of one shape (B, N), `energy` controls (B, T, M), with
+    NumPy arrays and torch tensors alike; each ValueError gives the shapes expected and got."""
+    with pytest.raises(ValueError, match=r"target_loss needs y_T and yf of equal shape \(B, N\); got \(2, 3\) and \(2, 2\)"):
+        target_loss(backend(np.zeros((2, 3))), backend(np.zeros((2, 2))))
+    with pytest.raises(ValueError, match=r"target_loss needs y_T and yf of equal shape \(B, N\); got \(3,\) and \(3,\)"):
+        target_loss(backend(np.zeros(3)), backend(np.zeros(3)))
+    with pytest.raises(ValueError, match=r"energy needs u of shape \(B, T, M\); got \(4, 5\)"):
+        energy(backend(np.zeros((4, 5))), 0.1)
+
+
 def test_metrics_known_values_numpy_and_torch() -> None:
     y_T = np.array([[1.0, 2.0], [0.0, 0.0]])
     yf = np.array([[0.0, 0.0], [1.0, 1.0]])

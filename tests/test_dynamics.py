@@ -8,6 +8,7 @@ import scipy.integrate
 import torch
 
 import dynamics
+from dynamics.base import TASK_STREAM
 from dynamics.ops import NumpyOps
 
 ODE_SYSTEMS = [n for n in dynamics.names() if n != "burgers"]
@@ -182,9 +183,26 @@ class Mine(ControlSystem):
 
 @pytest.mark.parametrize("name", dynamics.names())
 def test_task_ends_are_reachable_by_the_data_distribution(name: str) -> None:
+    """`ControlSystem.tasks` draws the start and end of held-out random trajectories: regenerated
+    from the task stream of the seed (``SeedSequence(seed, spawn_key=(TASK_STREAM,))``, initial states then
+    controls of the data distribution), y0 is their start and yf their simulated end, so every
+    task is reachable by some control. swing39 has tasks of its own: y0 the fault-cleared
+    state at a clearing time drawn from the same stream, yf the equilibrium 0."""
     system = dynamics.make(name)
     y0, yf = system.tasks(3, seed=0)
     assert np.isfinite(y0).all() and np.isfinite(yf).all()
+    rng = np.random.default_rng(np.random.SeedSequence(0, spawn_key=(TASK_STREAM,)))
+    if name == "swing39":
+        np.testing.assert_array_equal(y0, system.fault_state(rng.uniform(0.05, 0.2, size=3)))
+        np.testing.assert_array_equal(yf, np.zeros_like(y0))
+        return
+    assert type(system).tasks is dynamics.ControlSystem.tasks, f"{name} has tasks of its own: test them here"
+    start = system._sample_initial(rng, 3)
+    u = system._sample_controls(rng, 3)
+    y = system.simulate(start, u)
+    np.testing.assert_array_equal(y0, start)
+    np.testing.assert_allclose(yf, y[:, -1], rtol=1e-12, atol=1e-12)
+    assert not np.allclose(yf, y0)  # the ends are states the controls moved to, not the starts
 
 
 def test_kuramoto_parameters() -> None:

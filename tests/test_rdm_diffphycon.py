@@ -116,9 +116,31 @@ def test_rdm_records_a_diverging_plant_as_status(rdm, osc) -> None:
 
 
 # ---------------------------------------------------------------------- DiffPhyCon
+def _sig(x):
+    """The logistic function σ(x) = 1 / (1 + e^−x), in float64."""
+    return 1.0 / (1.0 + np.exp(-np.asarray(x, dtype=np.float64)))
+
+
+def _sigmoid_flip(j: np.ndarray) -> np.ndarray:
+    """Closed form of beta_j of the released 1000-step sigmoid schedule (start −3, end 3, τ = 1):
+    with ᾱ_j = (σ(3) − σ(6 j / 1000 − 3)) / (σ(3) − σ(−3)), beta_j = 1 − ᾱ_{j+1} / ᾱ_j
+    = (σ(6 (j + 1) / 1000 − 3) − σ(6 j / 1000 − 3)) / (σ(3) − σ(6 j / 1000 − 3)), clipped at 0.999."""
+    a, b = _sig(6.0 * j / 1000 - 3.0), _sig(6.0 * (j + 1) / 1000 - 3.0)
+    return np.minimum((b - a) / (_sig(3.0) - a), 0.999)
+
+
 def test_prior_weight_schedule_is_the_released_sigmoid_flip() -> None:
+    """η_k is the released schedule's beta read backwards, η_k = beta_{999 − t} with
+    t = round(k · 999 / (K − 1)): at K = 1000, η_{K−1} = beta_0 = (σ(−3 + 0.006) − σ(−3)) /
+    (σ(3) − σ(−3)) ≈ 3.0028e-4 and η_0 = beta_999 = 1 clipped to 0.999; at K = 8 the same
+    closed form at the rounded fractions of the chain, all in float64 (to round-off: η_1,
+    where ᾱ_j is near 0, is the most sensitive)."""
     eta = prior_weight_schedule(1000).numpy()
-    assert eta[0] == pytest.approx(0.999) and eta[-1] == pytest.approx(3.0028e-4, rel=1e-3)
+    assert eta[-1] == pytest.approx(float((_sig(-3 + 0.006) - _sig(-3.0)) / (_sig(3.0) - _sig(-3.0))), rel=1e-10)
+    assert eta[0] == 0.999
+    np.testing.assert_allclose(eta, _sigmoid_flip(999 - np.arange(1000)), rtol=1e-9)
+    t = np.round(np.arange(8) * 999 / 7).astype(int)
+    np.testing.assert_allclose(prior_weight_schedule(8).numpy(), _sigmoid_flip(999 - t), rtol=1e-9)
     assert np.all(np.diff(eta) < 0)  # the prior term grows towards the end of sampling
     assert prior_weight_schedule(8).shape == (8,) and torch.equal(prior_weight_schedule(5, "constant"), torch.ones(5, dtype=torch.float64))
 

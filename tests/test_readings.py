@@ -158,7 +158,7 @@ def test_zero_control_is_kept_beside_the_unit(tmp_path, monkeypatch) -> None:
     assert (tmp_path / "zero_control.json").exists()
     monkeypatch.setattr(rep, "evaluate", lambda *a, **k: pytest.fail("simulated again"))
     np.testing.assert_array_equal(rep.zero_control(system, y0, yf, tmp_path), first)
-    with pytest.raises(BaseException):  # other tasks are not in the file: simulated, so here refused
+    with pytest.raises(pytest.fail.Exception, match="simulated again"):  # other tasks are not in the file: simulated
         rep.zero_control(system, y0, yf + 1.0, tmp_path)
 
 

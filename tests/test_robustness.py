@@ -54,6 +54,14 @@ def test_plant_adds_its_noise_and_impulse_per_task_and_step(osc) -> None:
     np.testing.assert_array_equal(plant.simulate(y0[[1]], u[[1]], rows=[1]), y[[1]])
 
 
+@pytest.mark.parametrize("not_a_system", ["oscillator", None, np.eye(2)])
+def test_plant_needs_a_control_system(not_a_system) -> None:
+    """`dynamics.Plant` wraps a `dynamics.ControlSystem`; a name, None or a matrix is refused
+    with a ValueError naming the class it needs and the type it got."""
+    with pytest.raises(ValueError, match=rf"Plant needs a dynamics.ControlSystem; got {type(not_a_system).__name__}"):
+        dynamics.Plant(not_a_system)
+
+
 def test_plant_bad_input_raises(osc) -> None:
     T = osc.horizon
     with pytest.raises(ValueError, match=rf"noise must be a finite array of shape \(B, {T}, 2\)"):

@@ -364,7 +364,25 @@ def test_guidance_lowers_energy_on_same_noise(model, tasks) -> None:
     assert guided.info["energy"].mean() < free.info["energy"].mean()
 
 
-def test_gsf_adds_simulated_trajectories(lin, data) -> None:
+def test_gsf_adds_simulated_trajectories(lin, data, monkeypatch) -> None:
+    """Each GSF round adds the true system's rollouts of its plans to the pool (not the model's
+    own states), and keeps the weights of its best validation check: a round whose best check
+    came after a fine-tuning step (``best_step > 0``) lowered the validation loss, one with
+    ``best_step == 0`` kept its starting loss, and the model as restored scores exactly
+    ``val_loss_after`` on the round's validation set (`sedc.training.validation_loss`, recomputed
+    here after each round's fine-tuning returns)."""
+    from sedc import gsf as gsf_module
+    from sedc import training
+
+    real_optimise, restored = gsf_module.optimise, []
+
+    def optimise(model, *args, **kwargs):
+        out = real_optimise(model, *args, **kwargs)
+        val = kwargs["val"]  # the round's validation set, as run_gsf passes it
+        restored.append(sum(training.validation_loss(model, val, model.seed + training.VALIDATION_SEED)))
+        return out
+
+    monkeypatch.setattr(gsf_module, "optimise", optimise)
     seen = []
     m = sedc.SEDC(lin, preset="smoke", seed=1, gsf_rounds=2, gsf_samples=10)
     m.fit(data, on_round=lambda r, model: seen.append((r, len(model.history["gsf"]))))
@@ -378,9 +396,15 @@ def test_gsf_adds_simulated_trajectories(lin, data) -> None:
     # the model's own states would not pass: the generated plans are not dynamically consistent
     plan = m.plan(new.y[:, 0], new.y[:, -1], guidance_scale=m.config.gsf_guidance_scale)
     assert not np.allclose(plan.y_pred, new.y)
-    for r in m.history["gsf"]:
+    assert len(restored) == 2
+    for r, again in zip(m.history["gsf"], restored):
         assert np.isfinite(r["energy"]) and np.isfinite(r["target_loss"])
-        assert r["val_loss_after"] <= r["val_loss_before"] and r["best_step"] >= 0
+        assert 0 <= r["best_step"] <= r["finetune_steps"]
+        if r["best_step"] > 0:
+            assert r["val_loss_after"] < r["val_loss_before"], r
+        else:
+            assert r["val_loss_after"] == r["val_loss_before"], r
+        assert again == r["val_loss_after"], (again, r)
 
 
 def test_a_gsf_round_shorter_than_its_check_interval_is_still_checked(lin, data, monkeypatch) -> None:
@@ -403,11 +427,38 @@ def test_a_gsf_round_shorter_than_its_check_interval_is_still_checked(lin, data,
     assert r["val_loss_after"] == 0.5 < r["val_loss_before"] == 1.0
 
 
-def test_adaptdiffuser_filter_keeps_best_half(lin, data) -> None:
+def test_adaptdiffuser_filter_keeps_best_half(lin, data, monkeypatch) -> None:
+    """AdaptDiffuser's filter (``target-quantile`` at 0.5) keeps the 10 of 20 simulated plans
+    with the lowest target losses: every kept plan's loss is at most every dropped one's, and the
+    round's reported target loss is the kept plans' mean. The losses are those the filter
+    computed (`sedc.gsf.target_loss`, recorded), the kept plans those it put in the pool."""
+    from sedc import gsf as gsf_module
+
+    real_loss, real_trajectories = gsf_module.target_loss, gsf_module.Trajectories
+    scored, kept = [], []
+
+    def target_loss(y_T, yf):
+        out = real_loss(y_T, yf)
+        scored.append((np.array(y_T), np.array(out)))
+        return out
+
+    def trajectories(y, u, x0=None):
+        kept.append(np.array(y))
+        return real_trajectories(y, u, x0)
+
+    monkeypatch.setattr(gsf_module, "target_loss", target_loss)
+    monkeypatch.setattr(gsf_module, "Trajectories", trajectories)
     m = sedc.from_name("adaptdiffuser", lin, preset="smoke", gsf_samples=20)
     m.fit(data)
     r = m.history["gsf"][0]
     assert r["accepted"] == 10
+    assert len(scored) == len(kept) == 1
+    ends, tl = scored[0]
+    assert tl.shape == (20,) and np.isfinite(tl).all()
+    is_kept = np.array([np.any(np.all(e == kept[0][:, -1], axis=1)) for e in ends])
+    assert is_kept.sum() == 10 == len(kept[0])
+    assert tl[is_kept].max() <= tl[~is_kept].min()
+    assert r["target_loss"] == pytest.approx(float(tl[is_kept].mean()), rel=1e-12)
 
 
 def test_save_load_identical_plans(model, lin, tasks, tmp_path) -> None:
@@ -522,6 +573,25 @@ def test_bad_inputs_raise_value_errors(model, lin, tasks) -> None:
     assert plan.info["status"][0] == "ok" and np.all(plan.u[1] == 0) and np.isfinite(plan.u).all()
 
 
+def test_config_and_save_refuse_bad_values(lin, tmp_path) -> None:
+    """An even or negative U-Net kernel and a validation fraction outside the open interval
+    (0, 1) are refused by `SEDCConfig` (directly and as SEDC overrides), and an untrained
+    model refuses to save, writing nothing: each ValueError says what was expected."""
+    for kernel in (4, 0, -1):
+        with pytest.raises(ValueError, match=rf"unet_kernel must be odd and positive; got {kernel}"):
+            SEDCConfig(unet_kernel=kernel)
+    with pytest.raises(ValueError, match="unet_kernel must be odd and positive; got 6"):
+        sedc.SEDC(lin, preset="smoke", unet_kernel=6)
+    for fraction in (0.0, 1.0, -0.1, 1.5):
+        with pytest.raises(ValueError, match=rf"validation_fraction must lie in \(0, 1\); got {fraction}"):
+            SEDCConfig(validation_fraction=fraction)
+    with pytest.raises(ValueError, match=r"validation_fraction must lie in \(0, 1\); got 1.0"):
+        sedc.SEDC(lin, preset="smoke", validation_fraction=1.0)
+    with pytest.raises(ValueError, match=r"SEDC.save needs a trained model: call fit\(data\) first"):
+        sedc.SEDC(lin, preset="smoke").save(tmp_path / "m")
+    assert not (tmp_path / "m").exists()
+
+
 def test_config_frozen_documented_and_json_roundtrip() -> None:
     cfg = sedc.make_config("cpu", guidance_scale=2.0)
     with pytest.raises(dataclasses.FrozenInstanceError):
@@ -536,8 +606,10 @@ def test_config_frozen_documented_and_json_roundtrip() -> None:
     }
     assert documented == set(sedc.field_names())
     assert sedc.make_config("paper").diffusion_steps == 128
-    for preset in sedc.PRESETS:
-        sedc.make_config(preset)
+    for preset in sedc.PRESETS:  # every preset (and each system budget of it) survives the JSON round trip
+        for system in (None, *sedc.SYSTEM_BUDGETS.get(preset, {})):
+            cfg = sedc.make_config(preset, system=system)
+            assert SEDCConfig.from_json(json.loads(sedc.config.to_json_text(cfg.to_json()))) == cfg, (preset, system)
 
 
 def test_system_budgets_sit_between_the_preset_and_the_overrides() -> None:
@@ -602,11 +674,24 @@ def test_every_method_constructs_and_runs_on_smoke(name: str, tmp_path) -> None:
 
 @pytest.mark.parametrize("name", ["kuramoto", "pendulum", "burgers"])
 def test_acceptance_systems_run_on_smoke(name: str) -> None:
+    """On each acceptance system a briefly trained model plans in both executions: the state
+    plan starts at y0 and ends at yf exactly (inpainting), the reported energy is
+    `dynamics.evaluate`'s, and closed loop reports the states it executed, which are the
+    re-simulation ``system.simulate(y0, u)`` of its applied controls, and their target loss."""
     system = dynamics.make(name)
     m = sedc.SEDC(system, preset="smoke", seed=0, gsf_rounds=0, train_steps=5)
     y0, yf = system.tasks(2, seed=0)
     plan = m.fit(system.dataset(8, seed=0)).plan(y0, yf, execution="closed-loop")
     assert plan.u.shape == (2, system.horizon, system.control_dim) and np.isfinite(plan.u).all()
+    assert plan.info["status"] == ["ok", "ok"]
+    ev = dynamics.evaluate(system, y0, yf, plan.u)
+    np.testing.assert_allclose(plan.info["y_executed"], system.simulate(y0, plan.u), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(plan.info["target_loss"], ev["target_loss"], rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(plan.info["energy"], ev["energy"], rtol=1e-12)
+    for p in (plan, m.plan(y0, yf, execution="open-loop")):
+        assert p.y_pred.shape == (2, system.horizon + 1, system.state_dim)
+        assert np.array_equal(p.y_pred[:, 0], y0) and np.array_equal(p.y_pred[:, -1], yf)
+        np.testing.assert_allclose(p.info["energy"], dynamics.evaluate(system, y0, yf, p.u)["energy"], rtol=1e-12)
 
 
 def test_closed_loop_records_a_diverging_plant_as_status(model, lin, tasks, monkeypatch) -> None:
@@ -658,7 +743,8 @@ def test_final_guidance_steps_where_the_plan_stays_feasible() -> None:
     """Extra final steps run where the data show full actuation with a well-conditioned input
     map (kuramoto), or where the model projects its plans onto the transition constraints learned
     from the data; never without either, never before fit."""
-    assert _structured("kuramoto").final_guidance_steps == 128  # rank N
+    cpu_steps = sedc.make_config("cpu", system="kuramoto").guidance_final_steps
+    assert _structured("kuramoto").final_guidance_steps == cpu_steps  # rank N
     burgers = _structured("burgers", n=100)  # rank N, but ill-conditioned in its data
     assert burgers.fully_actuated and burgers.input_conditioning < 0.1 and burgers.final_guidance_steps is None
     assert _structured("kuramoto", guidance_final_steps=0).final_guidance_steps is None
