@@ -104,6 +104,24 @@ def units(folder: Path = FOLDER) -> list[str]:
     return sorted(p.stem for p in folder.glob("*.md"))
 
 
+def rank_direction(a: Any, b: Any) -> int:
+    """The side the two-sided Wilcoxon signed-rank test of the pairs (a_i, b_i) measures: with
+    d = a − b, the equal pairs dropped (as `scipy.stats.wilcoxon` drops them) and the ranks
+    R_i of |d_i| (ties averaged), −1 where W₋ = Σ_{d<0} R_i exceeds W₊ = Σ_{d>0} R_i (a lower
+    than b), +1 where W₊ exceeds W₋, 0 where they are equal or no pair differs. ``a``, ``b``:
+    per-task scores (B,). A median of d would read 0 where most pairs are equal, and a mean
+    can be carried by one task, against the rank sums the test's p value comes from."""
+    import scipy.stats
+
+    d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    d = d[d != 0]
+    if d.size == 0:
+        return 0
+    r = scipy.stats.rankdata(np.abs(d))
+    w = float(r[d > 0].sum() - r[d < 0].sum())
+    return int(np.sign(w))
+
+
 def number(x: Any, spec: str | None = None) -> str:
     """A field's text: ``spec`` applied where given; else a float with two significant digits
     (``0.34``, ``1.2e-5``; 115 for a value from 100 to 10 000, ``2.2e5`` above), a bool or int
@@ -147,7 +165,7 @@ def namespace(data: dict[str, Any], folder: Path) -> dict[str, Any]:
         return report.paired_verdict(scores(a, row), scores(b, row))[0]
 
     def below(a: str, b: str, row: str | None = None) -> str:
-        return {"beats": "below", "ties": "level with", "loses to": "above"}[verdict(a, b, row)]
+        return {"beats": "below", "ties": "level with", "loses to": "above", "not tested": "not paired with"}[verdict(a, b, row)]
 
     def zero(row: str | None = None) -> float:
         base = data.get("summary") or data
@@ -167,8 +185,11 @@ def namespace(data: dict[str, Any], folder: Path) -> dict[str, Any]:
             return 1.0
         return float(scipy.stats.wilcoxon(x, y).pvalue)
 
+    def lower(a: str, b: str, row: str | None = None, key: str = "target_loss") -> bool:
+        return rank_direction(scores(a, row, key), scores(b, row, key)) < 0
+
     return {"d": d, "m": Facts(methods), "r": Facts(data.get("rows") or {}), "scores": scores, "mean": mean, "med": med,
-            "verdict": verdict, "below": below, "wilcoxon": wilcoxon, "zero": zero, "paper": paper,
+            "verdict": verdict, "below": below, "wilcoxon": wilcoxon, "lower": lower, "zero": zero, "paper": paper,
             "min": min, "max": max, "abs": abs, "len": len, "round": round, "sorted": sorted, "next": next, "enumerate": enumerate, "any": any,
             "all": all, "zip": zip, "float": float, "int": int, "str": str, "number": number, "np": np,
             "change": tables.change}

@@ -288,15 +288,17 @@ def _ratio(ours: float | None, theirs: float | None) -> str:
 
 def _scores(folder: Path, methods: list[str], keys: tuple[str, ...] = ("target_loss", "energy", "y0", "yf")
             ) -> dict[str, dict[str, np.ndarray]]:
-    """Per method of ``methods`` that left ``folder/controls/<method>.npz``: the arrays
-    ``keys`` of it (first seed) — by default its per-task ``target_loss``, ``energy`` (B,) and
-    the tasks ``y0``, ``yf`` (B, N); ``"u"`` gives the applied controls (B, T, M)."""
+    """Per method of ``methods`` whose ``folder/controls/<method>.npz`` holds every array of
+    ``keys``: those arrays (first seed) — by default its per-task ``target_loss``, ``energy``
+    (B,) and the tasks ``y0``, ``yf`` (B, N); ``"u"`` gives the applied controls (B, T, M). A
+    method that failed saves no scores and is left out."""
     out: dict[str, dict[str, np.ndarray]] = {}
     for m in methods:
         f = folder / "controls" / f"{m}.npz"
         if f.exists():
             z = load_controls(f)
-            out[m] = {k: z[k] for k in keys if k in z}
+            if all(k in z for k in keys):
+                out[m] = {k: z[k] for k in keys}
     return out
 
 
@@ -313,7 +315,8 @@ def _stepwise(folder: Path, rows: dict[str, str], alpha: float = 0.05) -> str:
     """A table of what each row changes against the row above it, over the same tasks (first
     seed): median per-task target loss and energy, and for each the two-sided Wilcoxon
     signed-rank test on the per-task pairs (``scipy.stats.wilcoxon``; identical pairs dropped).
-    A change reads "lower" or "higher" only where p < ``alpha``, else "same" (p shown); equal
+    A change reads "lower" or "higher" (the side of the signed ranks, `readings.rank_direction`)
+    only where p < ``alpha``, else "same" (p shown); equal
     arrays read "identical". ``rows``: label -> method, in table order. Empty when fewer than
     two rows left controls."""
     import scipy.stats
@@ -327,7 +330,7 @@ def _stepwise(folder: Path, rows: dict[str, str], alpha: float = 0.05) -> str:
         if np.array_equal(a, b):
             return "identical"
         p = scipy.stats.wilcoxon(b, a).pvalue
-        word = ("lower" if np.median(b - a) < 0 else "higher") if p < alpha else "same"
+        word = ("lower" if readings.rank_direction(b, a) < 0 else "higher") if p < alpha else "same"
         return f"{word} (p = {p:.2g})"
 
     lines = [f"Each row against the row above, per task (paired Wilcoxon signed-rank test, a change counted at p < {alpha}):", "",
@@ -844,10 +847,11 @@ def paper_main(system: str, method: str) -> tuple[float, float] | None:
 def paired_verdict(ours: np.ndarray, theirs: np.ndarray) -> tuple[str, float, float]:
     """The paired test of the page: per task d = ours − theirs (target loss); ``"beats"`` when
     mean(d) < −2 SE(d), ``"loses to"`` when mean(d) > 2 SE(d), else ``"ties"``; with mean(d)
-    and SE(d) = std(d, ddof=1)/√B. Fewer than two tasks, or unequal task counts: ``"ties"``."""
+    and SE(d) = std(d, ddof=1)/√B. ``"not tested"`` (mean and SE nan) for fewer than two tasks,
+    unequal task counts, or a score that is not finite (a diverged task)."""
     a, b = np.asarray(ours, dtype=np.float64), np.asarray(theirs, dtype=np.float64)
-    if a.shape != b.shape or a.size < 2:
-        return "ties", float("nan"), float("nan")
+    if a.shape != b.shape or a.size < 2 or not (np.isfinite(a).all() and np.isfinite(b).all()):
+        return "not tested", float("nan"), float("nan")
     d = a - b
     mean, se = float(d.mean()), float(d.std(ddof=1) / np.sqrt(d.size))
     if mean < -2 * se:
@@ -870,7 +874,7 @@ def _verdict(method: str, ms: dict[str, dict[str, Any]], scores: dict[str, dict[
         return f"{tl:.3g}; no model-free method of this execution ran beside it"
     if method not in scores:
         return f"{tl:.3g}; not tested (its per-task scores are missing)"
-    groups: dict[str, list[str]] = {"beats": [], "ties": [], "loses to": []}
+    groups: dict[str, list[str]] = {"beats": [], "ties": [], "loses to": [], "not tested": []}
     for m in rivals:
         if m not in scores:
             continue
@@ -889,7 +893,8 @@ def verdicts(summaries: dict[str, Any], folders: dict[str, Path] | None = None) 
              "SEDC in each execution against the model-free methods of the same execution (open loop: controls planned "
              "once from the start; closed loop: acting on the measured state at every step), by a paired test over the "
              "tasks: d = SEDC's target loss − the other's, per task; SEDC *beats* a method when mean(d) < −2 SE(d), "
-             "*loses to* it when mean(d) > 2 SE(d), and *ties* otherwise. SEDC as published (`sedc-paper`) meets the "
+             "*loses to* it when mean(d) > 2 SE(d), and *ties* otherwise (on the saved controls: the first seed's "
+             "where several seeds ran). SEDC as published (`sedc-paper`) meets the "
              "published peers and the baselines; the toolkit's SEDC meets every model-free method, the peers with the "
              "toolkit's planner (`-toolkit`) included. Then the true-model methods, and SEDC's "
              "energy against the oracle's (the true-model minimum-energy solution that reaches the target).", ""]

@@ -57,6 +57,7 @@ from . import methods as registry
 from .experiments import score_cell
 from .harness import _se, check_out, write_json, write_text
 from .hybrid import SEDCMPC, default_window
+from .readings import rank_direction
 
 METHODS: tuple[str, ...] = ("sedc", "sedc-cl", "rdm", "decision-diffuser-cl", "pid", "nmpc", "learned-mpc",
                             "sedc-mpc", "sedc-mpc-full", "sedc-mpc-learned")
@@ -443,7 +444,8 @@ def findings(table: dict[str, Any], folder: Path, alpha: float = 0.05) -> str:
     """Where SEDC's warm start helps MPC and where not, per row, from the run's own data: a
     table of per-task solver iterations (true-model MPC; the learned MPC's batch shares its
     solves, so only its means are given, untested), seconds per task and per-task target loss,
-    warm-started against cold, each difference named only when a paired two-sided Wilcoxon
+    warm-started against cold, each difference named (its side that of the signed ranks,
+    `comparisons.readings.rank_direction`) only when a paired two-sided Wilcoxon
     test over the tasks passes at level ``alpha`` ("=" otherwise)."""
     pairs = [(w, c) for w, c in PAIRS if w in table["methods"] and c in table["methods"]]
     if not pairs:
@@ -451,7 +453,7 @@ def findings(table: dict[str, Any], folder: Path, alpha: float = 0.05) -> str:
 
     def verdict(a: np.ndarray, b: np.ndarray, low: str, high: str) -> str:
         p = _paired(a, b)
-        word = (low if a.mean() < b.mean() else high) if p < alpha else "="
+        word = (low if rank_direction(a, b) < 0 else high) if p < alpha else "="
         return f"{word} (p = {p:.2g})"
 
     lines = [f"Warm start against cold start, per row (paired Wilcoxon over the tasks, α = {alpha}; \"=\": no difference "

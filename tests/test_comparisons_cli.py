@@ -478,6 +478,11 @@ def test_report_verdicts_pair_like_with_like_and_test_each_beat(tmp_path) -> Non
             for name in re.findall(r"([a-z][a-z0-9-]+) \(", beaten):
                 assert rep.paired_verdict(per_task[ours], per_task[name])[0] == "beats", (ours, name)
     assert rep.paired_verdict(np.ones(3), np.ones(3) + np.array([0.1, -0.1, 0.0]))[0] == "ties"
+    # a diverged task (not finite), a single task or unequal counts: not tested, not "ties"
+    for a, b in ((np.array([1.0, np.nan, 1.0]), np.full(3, 2.0)), (np.ones(1), np.zeros(1)), (np.ones(3), np.ones(4)),
+                 (np.array([0.0, np.inf]), np.ones(2))):
+        word, mean, se = rep.paired_verdict(a, b)
+        assert word == "not tested" and np.isnan(mean) and np.isnan(se)
     assert rep.execution_of("decision-diffuser-cl") == "closed loop" and rep.execution_of("adaptdiffuser") == "open loop"
     ms["sedc"] = ms["sedc-cl"] = {"status": "failed: x", "target_loss": None, "energy": None}
     assert "SEDC did not run (failed: x)" in rep.verdicts({"kuramoto": {"methods": ms}})

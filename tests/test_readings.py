@@ -206,3 +206,34 @@ def test_change_words_a_ratio_as_percent_or_factor() -> None:
     for a, b in ((0.0, 1.0), (1.0, -1.0), (float("nan"), 1.0)):
         with pytest.raises(ValueError, match="positive finite"):
             change(a, b)
+
+
+def test_rank_direction_is_the_side_of_the_signed_rank_test() -> None:
+    """`readings.rank_direction` reads the side from the signed-rank sums, as the test's p
+    does: nine equal pairs and eight lower give "lower" (the median of d would read 0), one
+    large rise against fifteen small falls gives "lower" (the mean would read "higher"); no
+    differing pair gives 0. W₊ − W₋ equals scipy's two-sided statistic's sign."""
+    a, b = np.r_[np.ones(9), np.zeros(8)], np.ones(17)
+    assert np.median(a - b) == 0 and readings.rank_direction(a, b) == -1
+    a, b = np.r_[np.full(15, -0.01), 5.0], np.zeros(16)
+    assert a.mean() > b.mean() and readings.rank_direction(a, b) == -1 and readings.rank_direction(b, a) == 1
+    assert readings.rank_direction(np.ones(4), np.ones(4)) == 0
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        x, y = rng.normal(size=12), rng.normal(size=12)
+        d = x - y
+        r = scipy.stats.rankdata(np.abs(d))
+        assert readings.rank_direction(x, y) == np.sign(r[d > 0].sum() - r[d < 0].sum())
+        assert readings.rank_direction(x, y) == -readings.rank_direction(y, x)
+
+
+def test_score_helpers_leave_out_a_failed_methods_file(tmp_path) -> None:
+    """A method that failed saves its controls without per-task scores: the page's medians and
+    paired lines leave it out instead of failing on the missing scores."""
+    (tmp_path / "controls").mkdir()
+    np.savez(tmp_path / "controls" / "ok.npz", y0=np.zeros((3, 2)), yf=np.ones((3, 2)), u=np.zeros((3, 4, 1)),
+             y=np.zeros((3, 5, 2)), target_loss=np.array([1.0, 2.0, 3.0]), energy=np.ones(3))
+    np.savez(tmp_path / "controls" / "failed.npz", y0=np.zeros((3, 2)), yf=np.ones((3, 2)), u=np.zeros((3, 4, 1)))
+    assert set(rep._scores(tmp_path, ["ok", "failed"])) == {"ok"}
+    assert rep._medians(tmp_path, ["ok", "failed"]) == "Median target loss over the tasks (a mean can be carried by a few tasks): ok 2.\n"
+    assert set(rep._scores(tmp_path, ["ok", "failed"], ("u",))) == {"ok", "failed"}
