@@ -1,6 +1,6 @@
 """Time per task and IPOPT iterations of the classical controllers.
 
-    python bench/classical.py [--tasks 5] [--train-size 300] [--preset cpu] [--burgers-iters 3]
+    python bench/classical.py [--tasks 5] [--train-size 300] [--preset cpu] [--burgers-iters 3] [--threads 1]
 
 For each controller on pendulum and kuramoto (and the oracle on burgers, with an IPOPT
 iteration cap) prints: fit seconds, plan seconds per task, IPOPT iterations per task (mean;
@@ -22,10 +22,10 @@ _here = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _here]
 
 import numpy as np  # noqa: E402
-import torch  # noqa: E402
 
 import classical  # noqa: E402
 import dynamics  # noqa: E402
+from comparisons.executors import set_threads  # noqa: E402
 
 
 def run(method: str, system: dynamics.ControlSystem, n_tasks: int, data: dynamics.Trajectories, preset: str, **kw: object) -> dict[str, object]:
@@ -54,9 +54,10 @@ def main() -> None:
     parser.add_argument("--train-size", type=int, default=300)
     parser.add_argument("--preset", default="cpu", choices=["smoke", "cpu", "paper"])
     parser.add_argument("--burgers-iters", type=int, default=3, help="IPOPT iteration cap of the burgers oracle")
-    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch and BLAS threads (comparisons.executors.set_threads; default 1)")
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
+    set_threads(args.threads)
 
     rows = []
     for name in ("pendulum", "kuramoto"):

@@ -1,18 +1,20 @@
-"""The final guidance steps' two forms on the same weights: the earlier guided FISTA form
-against unguided denoising with L-BFGS final steps (preset cpu's), per system.
+"""The final guidance steps' forms on the same weights: the earlier guided FISTA form against
+L-BFGS final steps after unguided denoising (preset cpu's) and after guided denoising, per system.
 
-For each system named: one `sedc` model at preset cpu without GSF (so both forms plan with the
+For each system named: one `sedc` model at preset cpu without GSF (so every form plans with the
 same weights; ``--steps`` shortens the initial training and the inverse model's steps), then 50
 tasks planned open and closed loop with ``guidance_final_method="fista",
 guidance_final_only=False`` (the earlier form), with ``"lbfgs", True`` (preset cpu's) and with
 ``"lbfgs", False`` (L-BFGS after guided denoising: which of the two changes does what), and
 with ``--lbfgs-steps 16,32`` preset cpu's form with the L-BFGS iterations capped there (in
 place of ``guidance_final_steps``: a minimisation stopped earlier, a candidate for systems
-where converging it costs target loss). Prints
-the planning seconds and the mean target loss and energy (± standard error, re-simulated by
-`dynamics.evaluate`) of each form, and the two-sided Wilcoxon signed-rank p of the per-task
-differences of each form against the earlier one. On a system where final steps
-do not apply (`SEDC.final_guidance_steps` is None: burgers) both forms are the same planner.
+where converging it costs target loss). The training data is drawn before the clock starts, so
+the training seconds leave it out. Before each execution's timed plans, one untimed plan with
+the earlier form takes the one-off costs of a first plan. Prints the planning seconds and the
+mean target loss and energy (± standard error, re-simulated by `dynamics.evaluate`) of each
+form, and the two-sided Wilcoxon signed-rank p of the per-task differences of each form against
+the earlier one. On a system where final steps do not apply (`SEDC.final_guidance_steps` is
+None: burgers) every form is the same planner.
 
     python bench/final_steps.py nonaffine_mimo swing39 rank_deficient --steps 1000
     python bench/final_steps.py swing39 --steps 1000 --lbfgs-steps 8,32,48,64,96
@@ -57,16 +59,20 @@ def run(name: str, args: argparse.Namespace) -> None:
     """Train one model on ``name`` and print every form's figures side by side."""
     system = dynamics.make(name)
     budget = {} if args.steps is None else dict(train_steps=args.steps, inverse_steps=args.steps)
+    data = system.dataset(args.train_size, seed=args.seed)
     t0 = time.perf_counter()
     model = sedc.SEDC(system, preset="cpu", seed=args.seed, gsf_rounds=0, quiet=True, **budget)
-    model.fit(system.dataset(args.train_size, seed=args.seed))
+    model.fit(data)
     print(f"{name}: trained in {time.perf_counter() - t0:.0f} s without GSF {budget or ''}; final steps "
           f"{model.final_guidance_steps}; {args.tasks} tasks", flush=True)
     y0, yf = system.tasks(args.tasks, seed=args.seed)
     base = model.config
     scores: dict[tuple[str, str], dict[str, np.ndarray]] = {}
     table = forms(args.lbfgs_steps)
+    first, *others = table
     for execution in ("open-loop", "closed-loop"):
+        model.config = dataclasses.replace(base, **table[first])
+        model.plan(y0, yf, execution=execution)  # untimed: one-off costs of a first plan fall on no form
         for form, fields in table.items():
             model.config = dataclasses.replace(base, **fields)
             t1 = time.perf_counter()
@@ -76,7 +82,6 @@ def run(name: str, args: argparse.Namespace) -> None:
             scores[execution, form] = {k: np.asarray(ev[k], dtype=float) for k in ("target_loss", "energy")}
             print(f"  {execution:11s} {form:29s} {seconds:6.1f} s  target loss {_mean_se(scores[execution, form]['target_loss'])}"
                   f"  energy {_mean_se(scores[execution, form]['energy'])}", flush=True)
-        first, *others = table
         a = scores[execution, first]
         for form in others:
             b = scores[execution, form]

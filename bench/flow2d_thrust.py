@@ -3,9 +3,10 @@
 A `dynamics.flow2d.TwoWingBody` (hinge at (0.5, 0.5) of a 2 × 1 periodic box, wing length
 0.27, thickness 0.035) flaps with θ(t) = 0.65 + 0.45 sin(2πt) in fluid at rest (ν = 1e-3,
 step h = 0.002, Brinkman η = 1e-3, a sponge of width 0.1 at the periodic seam), for
-``--periods`` periods (default 4); prints per resolution the wall seconds, the mean x-force of
-each period, the mean over all periods but the first, and the relative L2 difference of the
-force history (after the first period) to the next finer resolution given.
+``--periods`` periods (default 4, at least 2); prints per resolution, coarsest first, the wall
+seconds, the mean x-force of each period, the mean over all periods but the first, and the
+relative L2 difference of the force history (after the first period) to the next finer
+resolution given.
 
     python bench/flow2d_thrust.py 64 128 256
 """
@@ -55,9 +56,13 @@ def main() -> None:
     p.add_argument("sizes", nargs="+", type=int, help="cells across the box's height (the width has twice as many)")
     p.add_argument("--periods", type=int, default=4)
     args = p.parse_args()
+    if args.periods < 2:
+        p.error(f"--periods must be at least 2 (the first period is left out of the means); got {args.periods}")
+    if min(args.sizes) < 1:
+        p.error(f"sizes must be positive; got {' '.join(map(str, args.sizes))}")
     torch.set_num_threads(1)
     forces = {}
-    for n in args.sizes:
+    for n in sorted(set(args.sizes)):  # coarsest first: each resolution is compared with the next finer
         start = time.perf_counter()
         f = forces[n] = run(n, periods=args.periods)
         per = np.array_split(f, args.periods)

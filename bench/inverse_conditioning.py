@@ -87,9 +87,10 @@ def main() -> None:
         model = sedc.SEDC.load(args.load, system)
         print(f"{args.system}: model loaded from {args.load}")
     else:
+        data = system.dataset(args.train_size, seed=args.seed)  # drawn before the clock: the seconds are training only
         t0 = time.perf_counter()
         model = sedc.SEDC(system, preset="cpu", seed=args.seed, train_steps=1000, inverse_steps=1200, gsf_rounds=0,
-                          quiet=True).fit(system.dataset(args.train_size, seed=args.seed))
+                          quiet=True).fit(data)
         print(f"{args.system}: trained on {args.train_size} trajectories in {time.perf_counter() - t0:.0f} s")
         if args.save:
             model.save(os.path.join(args.save, args.system))

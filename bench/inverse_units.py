@@ -2,10 +2,13 @@
 
 For each seed, fits `sedc` on kuramoto (or ``--system``) as `python -m comparisons compare`
 does, at the report units' budget without GSF (train_steps=1000, inverse_steps=1200), and
-prints after the joint training the share of each trunk layer's units active on any training
-transition, then the held-out MSE (standardized controls) of the network and of its linear part
-alone before and after the inverse model's own steps. ``--time`` instead times one forward and backward pass of the
-network (batch 2048, one thread) with ReLU and with SiLU, side by side.
+prints after the joint training, with ``--activation relu`` only, the share of each trunk
+layer's units active (output > 0) on some training transition (a ReLU unit active on none is
+dead: zero output and zero gradient on all of them; a SiLU unit passes a gradient at negative
+inputs too, so with ``silu`` the share is not printed), then the held-out MSE (standardized
+controls) of the network and of its linear part alone before and after the inverse model's own
+steps. ``--time`` instead times one forward and backward pass of the network (batch 2048, one
+thread) with ReLU and with SiLU, side by side.
 
     python bench/inverse_units.py --seeds 1,2 --activation relu
     python bench/inverse_units.py --time
@@ -41,13 +44,18 @@ def trace(system_name: str, seed: int, activation: str) -> None:
         feats, _ = training.transitions(model, train)
         vf, vu = training.transitions(model, val)
         inv = model.inverse
-        with torch.no_grad():
-            h = feats
-            for i, mod in enumerate(inv.trunk):
-                h = mod(h)
-                if not isinstance(mod, torch.nn.Linear):
-                    print(f"{system_name} seed {seed} {activation}: trunk layer {i // 2 + 1}: units active on some "
-                          f"training transition {(h > 0).any(0).float().mean().item():.1%}", flush=True)
+        if activation != "relu":  # no SiLU unit is dead: it passes a gradient at negative inputs too
+            print(f"{system_name} seed {seed} {activation}: units active per trunk layer not counted (ReLU only)",
+                  flush=True)
+        else:
+            with torch.no_grad():
+                h = feats
+                for i, mod in enumerate(inv.trunk):
+                    h = mod(h)
+                    if not isinstance(mod, torch.nn.Linear):
+                        print(f"{system_name} seed {seed} {activation}: trunk layer {i // 2 + 1}: units active "
+                              f"(output > 0) on some training transition {(h > 0).any(0).float().mean().item():.1%}",
+                              flush=True)
 
         def report(step: int) -> None:
             with torch.no_grad():

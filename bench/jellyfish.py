@@ -2,14 +2,15 @@
 
 Parts (each with its flag; default ``--timing --grid``), one torch thread:
 
-* ``--timing``: seconds per control interval (``substeps`` solver steps) at batch 1 and 16 on
-  the card's grid, float64, without and with autograd (the gradient reference's case);
+* ``--timing``: seconds per control interval (``substeps`` solver steps) at batch 1, 4 and 16
+  on the grid of ``--n`` (the card's, 128, by default), float64, without and with autograd (the
+  gradient reference's case);
 * ``--scales K``: the 99.9th percentiles of |pooled u, v| and |pooled p| over K data
   trajectories at unit scales (what `dynamics.jellyfish.SCALES` holds, rounded);
 * ``--grid``: one fixed flapping curve (θ = 0.65 + 0.35 sin(2π t), from rest, warm-up and T
-  intervals) at n = 64, 128, 256 cells per side: the mean thrust (`Jellyfish.thrust`) over the
-  recorded intervals, its relative L2 difference per interval to the finest grid, and the
-  observation's relative L2 difference to the finest grid's at the end;
+  intervals) at each of ``--sizes`` cells per side (default 64, 128, 256): the mean thrust
+  (`Jellyfish.thrust`) over the recorded intervals, its relative L2 difference per interval to
+  the finest grid, and the observation's relative L2 difference to the finest grid's at the end;
 * ``--sampling``: seconds per guided diffusion step per plan of ``sedc`` at preset cpu (60 plans,
   4 diffusion steps, weights after 2 training steps on 200 cached data trajectories: the
   sampler's cost, not its accuracy);
@@ -158,7 +159,7 @@ def main() -> None:
     p.add_argument("--methods", default=",".join(TRAINING_METHODS), help="methods of --training")
     p.add_argument("--dataset", type=int, default=0, metavar="N")
     p.add_argument("--cache", action="store_true", help="--dataset writes the cache (seed 0), for later runs to read")
-    p.add_argument("--n", type=int, default=128, help="grid of --timing, --scales and --dataset (default 128)")
+    p.add_argument("--n", type=int, default=128, help="grid of --timing, --scales, --sampling, --training and --dataset (default 128)")
     args = p.parse_args()
     torch.set_num_threads(1)
     if not (args.timing or args.scales or args.grid or args.dataset or args.sampling or args.training):

@@ -11,12 +11,13 @@ target), so it still sees every row, the stopped ones at their final iterates. P
 arithmetic is the same; only the batch J is evaluated on shrinks.
 
 For each system named: the model saved in ``--load FOLDER/<system>`` (by `bench/sedc.py`'s
-``--save``) plans the 50 tasks of `bench/sedc.py` open and closed loop with each form in turn
-(``--repeat`` times, the fastest kept), and prints the planning seconds and their ratio, the
-rows J was evaluated on, the largest difference between the two forms' controls, and the mean
-target loss and energy of each (re-simulated by `dynamics.evaluate`), with the number of tasks
-on which they are equal. On a system where final steps do not apply (burgers) the two forms
-are the same planner.
+``--save``) plans the 50 tasks of `bench/sedc.py` open and closed loop, once untimed with the
+toolkit's form (so one-off costs of a first plan, such as the model's constraints cache, fall on
+neither form), then with each form in turn (``--repeat`` times, the fastest kept), and prints
+the planning seconds and their ratio, the rows J was evaluated on, the largest difference
+between the two forms' controls, and the mean target loss and energy of each (re-simulated by
+`dynamics.evaluate`), with the number of tasks on which they are equal. On a system where final
+steps do not apply (burgers) the two forms are the same planner.
 
     python bench/sedc.py pendulum kuramoto --threads 1 --set train_steps=200 --set inverse_steps=200 --set gsf_rounds=0 --save runs/small
     python bench/lbfgs_live.py pendulum kuramoto --load runs/small
@@ -153,8 +154,10 @@ def compare(name: str, args: argparse.Namespace) -> None:
     model = sedc.SEDC.load(os.path.join(args.load, name))
     model.config = dataclasses.replace(model.config, quiet=True)
     y0, yf = model.system.tasks(args.tasks, seed=args.seed)
-    print(f"{name}: {args.tasks} tasks, final steps {model.final_guidance_steps}, one thread, fastest of {args.repeat}")
+    threads = "one thread" if args.threads == 1 else f"{args.threads} threads"
+    print(f"{name}: {args.tasks} tasks, final steps {model.final_guidance_steps}, {threads}, fastest of {args.repeat}")
     for execution in ("open-loop", "closed-loop"):
+        model.plan(y0, yf, execution=execution)  # untimed: one-off costs of the first plan fall on neither form
         results = {}
         for label, form in (("toolkit", LimitedMemoryBFGS), ("live rows", LiveRowsBFGS)):
             best, rows = float("inf"), []

@@ -32,6 +32,7 @@ import numpy as np
 
 import dynamics
 from classical.pid import PID, TUNING
+from comparisons.executors import set_threads
 from comparisons.experiments import default_train_size
 from dynamics.metrics import evaluate
 
@@ -46,7 +47,10 @@ def main() -> None:
     p.add_argument("--system", default="pendulum")
     p.add_argument("--tasks", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch and BLAS threads (comparisons.executors.set_threads; default 1)")
     args = p.parse_args()
+    set_threads(args.threads)
 
     s = dynamics.make(args.system)
     n = default_train_size(s, "cpu")

@@ -19,8 +19,14 @@ Parts (select any on the command line; default: all):
     python bench/sedc.py pendulum --set train_steps=1500 --set gsf_rounds=1
     python bench/sedc.py kuramoto --method sedc-paper              # SEDC as published
     python bench/sedc.py burgers --save runs/bench --json runs/s50.json
-    python bench/sedc.py burgers --load runs/bench --set sampling_steps=10 --against runs/s50.json   # paired
+    python bench/sedc.py burgers --load runs/bench --set sampling_steps=10 --json runs/s10.json --against runs/s50.json   # paired
     python bench/sedc.py --compare runs/s10.json runs/s50.json                                        # the same, afterwards
+
+With ``--load``, the parts that load a model (``kuramoto``, ``pendulum``, ``burgers``) print the
+loaded model's configuration and the number of trajectories it was fitted on in place of
+``--method`` and ``--train-size`` (its validation trajectories are drawn again from that number
+and the model's seed), and ``--set`` takes planning and sampling fields only
+(`sedc.config.PLANNING_FIELDS`, `sedc.config.SAMPLING_FIELDS`): the weights stay as trained.
 """
 
 from __future__ import annotations
@@ -42,8 +48,13 @@ import torch
 import dynamics
 import sedc
 from dynamics.metrics import evaluate
+from sedc.config import PLANNING_FIELDS, SAMPLING_FIELDS
 
 PARTS = ("kuramoto", "rank_deficient", "nonaffine", "pendulum", "burgers")
+#: The parts that plan with the model of ``--load FOLDER/<part>`` (the others always train).
+LOADING_PARTS = ("kuramoto", "pendulum", "burgers")
+#: The fields ``--set`` may change on a loaded model: they never reach the weights.
+LOADED_FIELDS = PLANNING_FIELDS + SAMPLING_FIELDS
 
 
 def _se(x: np.ndarray) -> float:
@@ -76,13 +87,31 @@ def _obtain(name: str, args: argparse.Namespace) -> tuple[sedc.SEDC, float]:
         folder = os.path.join(args.load, name)
         print(f"{name}: model loaded from {folder}")
         model = sedc.SEDC.load(folder)
-        if args.overrides:  # planning settings only: the weights stay as trained
+        if args.overrides:  # planning and sampling fields only (checked in main): the weights stay as trained
             model.config = dataclasses.replace(model.config, **args.overrides)
         return model, float("nan")
     model, seconds = _train(dynamics.make(name), args.train_size, args.seed, args.method, **args.overrides)
     if args.save:
         model.save(os.path.join(args.save, name))
     return model, seconds
+
+
+def _data_of(model: sedc.SEDC, args: argparse.Namespace) -> tuple[int, int]:
+    """Size and seed of the data ``model`` was fitted on: ``--train-size`` and ``--seed``, or under
+    ``--load`` the loaded model's (its training and validation trajectories; `_train` draws the
+    data with the model's seed)."""
+    if not args.load:
+        return args.train_size, args.seed
+    h = model.history["train"]
+    return int(h.get("train_size", 0)) + int(h.get("val_size", 0)), model.seed
+
+
+def _describe(model: sedc.SEDC, args: argparse.Namespace) -> str:
+    """The method, training trajectories and preset of the part's model: the command line's, or
+    under ``--load`` the loaded model itself (with the ``--set`` fields applied)."""
+    if args.load:
+        return f"loaded {model!r}, fitted on {_data_of(model, args)[0]} trajectories {args.overrides or ''}"
+    return f"{args.method}, {args.train_size} trajectories, preset cpu {args.overrides or ''}"
 
 
 def _train_summary(model: sedc.SEDC, seconds: float, args: argparse.Namespace) -> None:
@@ -92,7 +121,8 @@ def _train_summary(model: sedc.SEDC, seconds: float, args: argparse.Namespace) -
     print(f"  training incl. GSF: {seconds:.0f} s (initial training {h['seconds']:.0f} s, {h['steps']} steps); "
           f"simulated trajectories {model.simulated_trajectories}; input rank {model.input_rank}")
     if model.inverse is not None:  # a diagnostic outside fit: it simulates the held-out trajectories' controls
-        err = model.inverse_error(model._split(model.system.dataset(args.train_size, seed=args.seed))[1], simulate=True)
+        n, seed = _data_of(model, args)
+        err = model.inverse_error(model._split(model.system.dataset(n, seed=seed))[1], simulate=True)
         print(f"  inverse model on true validation trajectories: control RMSE {err['inverse_control_rmse']:.3e}, "
               f"open-loop target loss {err['inverse_open_loop_target_loss']:.3e}")
     for r in model.history["gsf"]:
@@ -103,9 +133,12 @@ def _train_summary(model: sedc.SEDC, seconds: float, args: argparse.Namespace) -
 
 
 def _oracle(system: dynamics.ControlSystem, y0: np.ndarray, yf: np.ndarray) -> tuple[np.ndarray | None, str]:
-    """Energy of the open-loop NMPC oracle on the tasks, or None and the solver's error."""
-    from classical import NonlinearMPC
-
+    """Energy of the open-loop NMPC oracle on the tasks, or None and why not (not importable, or
+    the solver's error)."""
+    try:
+        from classical import NonlinearMPC
+    except ImportError as exc:  # no oracle here: the SEDC figures still print
+        return None, f"NonlinearMPC is not importable: {exc}"
     try:
         plan = NonlinearMPC(system, mode="open-loop").fit(system.dataset(10, seed=0)).plan(y0, yf)
     except RuntimeError as exc:  # a failed solve is reported, the SEDC figures still print
@@ -157,7 +190,7 @@ def kuramoto(args: argparse.Namespace) -> dict[str, Any]:
     system = dynamics.make("kuramoto")
     y0, yf = system.tasks(args.tasks, seed=args.seed)
     model, train_s = _obtain("kuramoto", args)
-    print(f"kuramoto: {args.method}, {args.train_size} trajectories, preset cpu {args.overrides or ''}, {args.tasks} tasks, seed {args.seed}")
+    print(f"kuramoto: {_describe(model, args)}, {args.tasks} tasks, seed {args.seed}")
     _train_summary(model, train_s, args)
     for lam in args.guidance:
         ev, s, _ = _plan(model, y0, yf, execution="closed-loop", guidance_scale=lam)
@@ -221,7 +254,7 @@ def _single(name: str, args: argparse.Namespace) -> dict[str, Any]:
     system = dynamics.make(name)
     y0, yf = system.tasks(args.tasks, seed=args.seed)
     model, train_s = _obtain(name, args)
-    print(f"{name}: {args.method}, {args.train_size} trajectories, preset cpu {args.overrides or ''}, {args.tasks} tasks")
+    print(f"{name}: {_describe(model, args)}, {args.tasks} tasks")
     _train_summary(model, train_s, args)
     out: dict[str, Any] = {"train_seconds": train_s}
     for execution in ("open-loop", "closed-loop"):
@@ -237,6 +270,8 @@ def _single(name: str, args: argparse.Namespace) -> dict[str, Any]:
         J = out["closed-loop"]["energy"]
         print(f"  vs {note}: oracle energy {_fmt(oracle)}; SEDC/oracle = {J / oracle.mean():.2f} (closed loop)")
         out["oracle_energy"] = float(oracle.mean())
+    else:
+        print(f"  oracle comparison not made: {note}")
     return out
 
 
@@ -282,8 +317,14 @@ def main(argv: list[str] | None = None) -> None:
     unknown = sorted(set(args.parts) - set(PARTS))
     if unknown:
         p.error(f"unknown part(s) {', '.join(unknown)}; choose from {', '.join(PARTS)}")
-    torch.set_num_threads(args.threads)
+    if any("=" not in s for s in args.set):
+        p.error(f"--set takes FIELD=VALUE; got {' '.join(s for s in args.set if '=' not in s)}")
     args.overrides = dict((k, _value(v)) for k, v in (s.split("=", 1) for s in args.set))
+    refused = sorted(set(args.overrides) - set(LOADED_FIELDS))
+    if args.load and refused and set(args.parts or PARTS) & set(LOADING_PARTS):
+        p.error(f"--load plans saved models, so --set takes planning and sampling fields only "
+                f"({', '.join(LOADED_FIELDS)}); got {', '.join(refused)}")
+    torch.set_num_threads(args.threads)
     results = {}
     for part in args.parts or PARTS:
         results[part] = globals()[part](args)

@@ -7,7 +7,8 @@ Run by hand (not in CI):
     python bench/simulate.py --threads 2     # two torch and BLAS threads (default one)
 
 For each system it times ``system.simulate`` on a batch of the dataset's size (kuramoto
-20 000, pendulum 90 000, burgers 1 000; 20 000 for the small cards) and a scipy loop
+20 000, pendulum 90 000; 20 000 for the small cards), on burgers a reduced batch of 1 000 (its
+dataset's size is 90 000), and a scipy loop
 (``solve_ivp``, RK45, rtol 1e-6, one trajectory and one held interval at a time) on a few
 trajectories, and prints both per-trajectory costs and their ratio, measured in this run.
 """

@@ -9,7 +9,9 @@ waiting (``OMP_WAIT_POLICY=PASSIVE``) and with no ``--threads`` at all (the defa
 ``--busy`` spinning processes (default: one per two CPUs, the "loaded machine" of the thread
 issue). Prints wall seconds per row and the default's ratio to the best fixed choice in each
 load; ``--repeat`` runs each command that many times and keeps the fastest; ``--choices``
-runs only some of the four (``1``, ``2``, ``passive``, ``default``).
+runs only some of the four (``1``, ``2``, ``passive``, ``default``). Before the timing, each
+system's training data (``dynamics.make(system).dataset(200, seed=0)``, what the probe trains
+on) is drawn once untimed, so every timed command reads it from the on-disk dataset cache.
 
 Run it on an otherwise idle machine: the "idle" rows mean idle only then.
 
@@ -32,9 +34,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import dynamics  # noqa: E402
 from comparisons.executors import default_threads  # noqa: E402
 
 SYSTEMS = ("kuramoto", "pendulum", "burgers")
+TRAIN_SIZE = 200  # the probe's --train-size; its data seed is the command line's default, 0
 #: key (``--choices``) -> (label, extra command-line arguments, extra environment)
 CHOICES = {
     "1": ("--threads 1", ["--threads", "1"], {}),
@@ -47,7 +51,7 @@ CHOICES = {
 def _command(system: str, steps: int, out: str) -> list[str]:
     return [sys.executable, "-m", "comparisons", "compare", "--system", system, "--methods", "sedc", "--preset", "cpu",
             "--budget", f"train_steps={steps}", "--budget", f"inverse_steps={steps}", "--budget", "gsf_rounds=0",
-            "--tasks", "2", "--train-size", "200", "--quiet", "--out", out]
+            "--tasks", "2", "--train-size", str(TRAIN_SIZE), "--quiet", "--out", out]
 
 
 def _time(cmd: list[str], env: dict[str, str], repeat: int) -> float:
@@ -87,6 +91,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{os.cpu_count()} CPUs; loaded = beside {args.busy} spinning process(es); {args.steps} steps; "
           f"fastest of {args.repeat}")
     for system in args.systems:
+        dynamics.make(system).dataset(TRAIN_SIZE, seed=0)  # untimed: fills the dataset cache the timed commands read
         for load in loads:
             spin = _spinners(args.busy) if load == "loaded" else []
             try:

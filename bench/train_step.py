@@ -14,7 +14,8 @@ torch thread unless ``--threads``:
 * the same pass with the denoiser's weights and inputs in bfloat16 (fast on a CPU with AMX or
   AVX512-BF16 matrix units): ms and the output's relative difference from float32;
 * a whole training step (`sedc.training.optimise`) per batch size: ms per step and per
-  trajectory;
+  trajectory (after three warm-up steps, a call of ``1 + --repeat`` steps less a call of one,
+  over ``--repeat``: each call builds a fresh Adam, whose state its first step creates);
 * with ``--ops``: the pass's self time per operator family (convolutions, Mish, GroupNorm, copies,
   the rest), from `torch.profiler`, as shares of the pass;
 * with ``--compile``: the denoiser under ``torch.compile`` (compile seconds, then ms per
@@ -279,14 +280,20 @@ def main(argv: list[str] | None = None) -> None:
     gen = torch.Generator().manual_seed(0)
 
     def step_ms(b: int) -> float:
-        """ms per training step (`sedc.training.optimise`) at batch ``b``, after three warm-up steps."""
+        """ms per training step (`sedc.training.optimise`) at batch ``b``, after three warm-up steps:
+        a call of ``1 + repeat`` steps less a call of one step, over ``repeat``, so what every call
+        pays once (a fresh Adam, its state at the first step, the schedule) is left out."""
         def pick(g: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
             return model.batch(train, torch.randint(0, len(train), (b,), generator=g).numpy())
 
+        def call_seconds(steps: int) -> float:
+            t0 = time.perf_counter()
+            optimise(model, pick, steps, 1e-3, gen, "timed")
+            return time.perf_counter() - t0
+
         optimise(model, pick, 3, 1e-3, gen, "warm-up")
-        t0 = time.perf_counter()
-        optimise(model, pick, args.repeat, 1e-3, gen, "timed")
-        return (time.perf_counter() - t0) / args.repeat * 1e3
+        one = call_seconds(1)
+        return (call_seconds(1 + args.repeat) - one) / args.repeat * 1e3
 
     for b in (int(v) for v in args.batches.split(",") if v):
         ms = step_ms(b)
