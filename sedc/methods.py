@@ -13,7 +13,10 @@ named additions of `ADDITIONS`, each a group of `SEDCConfig` fields whose paper 
 * ``guidance``: the paper's mean shift with λ from {0.1, 0.01, 0.001} (`paper_guidance_scale`)
   → accelerated steps on the clean estimate (``x0-fista``, λ = the preset's);
 * ``projection``: the consistency projection onto the transition constraints learned from the data;
-* ``final-steps``: the extra guidance steps at the last diffusion step;
+* ``final-steps``: guidance steps at the last diffusion step (``guidance_final_steps``, where
+  the plan stays feasible, `SEDC.final_guidance_steps`); with preset cpu's
+  ``guidance_final_only`` and ``guidance_final_method="lbfgs"`` this moves the guidance there:
+  L-BFGS on x̂0 at k = 0 and no descent at the earlier steps, so the row measures both;
 * ``least-norm``: least-norm controls on a constant control null space seen in the data;
 * ``gsf``: GSF batches with a growing share of generated trajectories and early stopping on the
   latest round's (Algorithm 1: uniform batches from the augmented pool, validation on held-out
