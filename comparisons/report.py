@@ -304,7 +304,7 @@ def _scores(folder: Path, methods: list[str], keys: tuple[str, ...] = ("target_l
 
 def _medians(folder: Path, methods: list[str]) -> str:
     """One line: the median per-task target loss of each method (first seed)."""
-    sc = _scores(folder, methods)
+    sc = _scores(folder, methods, ("target_loss",))
     if not sc:
         return ""
     return ("Median target loss over the tasks (a mean can be carried by a few tasks): "
@@ -321,7 +321,7 @@ def _stepwise(folder: Path, rows: dict[str, str], alpha: float = 0.05) -> str:
     two rows left controls."""
     import scipy.stats
 
-    sc = _scores(folder, list(rows.values()))
+    sc = _scores(folder, list(rows.values()), ("target_loss", "energy"))
     labels = [k for k, m in rows.items() if m in sc]
     if len(labels) < 2:
         return ""
@@ -351,7 +351,7 @@ def _grid_medians(table: dict[str, Any], folder: Path) -> str:
     lines = ["Median target loss over the tasks (first seed; a mean ± SE as large as the mean is carried by a few tasks):", "",
              "| row | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
     for label in rows:
-        sc = _scores(folder / label, methods)
+        sc = _scores(folder / label, methods, ("target_loss",))
         lines.append(f"| {label} | " + " | ".join(f"{np.median(sc[m]['target_loss']):.3g}" if m in sc else "—" for m in methods) + " |")
     return "\n".join(lines) + "\n"
 
@@ -580,7 +580,7 @@ def _order_findings(table: dict[str, Any], folder: Path) -> str:
     lines = [_grid_medians(table, folder), "SEDC's tasks split by the target's |x1|:", "",
              "| row | tasks with |x1(T)| > 1 | their mean | the others' mean | the others' median |", "|---|---|---|---|---|"]
     for label in table["rows"]:
-        sc = _scores(folder / label, ["sedc"]).get("sedc")
+        sc = _scores(folder / label, ["sedc"], ("target_loss", "yf")).get("sedc")
         if sc is None:
             continue
         far, tl = np.abs(sc["yf"][:, 0]) > 1, sc["target_loss"]
