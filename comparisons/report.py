@@ -1056,19 +1056,17 @@ def _load_record(path: Path, settings: dict[str, Any], version: str) -> dict[str
 
 
 #: Minutes each unit took on a two-core AMD EPYC (AVX2 or AVX-512: the page's machine column; one torch thread each, mostly two units at a
-#: time; a resumed unit's earlier tries included), as the page's ``timings.json`` holds them:
-#: for the units that ran at code version 4e5a55e8b00f at their present budget, and for the
-#: others the figure of their earlier code version (the page's last column), most of which ran
-#: on shorter budgets then. ``units_at_once > 1`` and an executor start the longest
+#: time; a resumed unit's earlier tries included), as the page's ``timings.json`` holds them,
+#: each at the code version of the page's last column (7a1b48e2e4ee or 4e5a55e8b00f). ``units_at_once > 1`` and an executor start the longest
 #: first so that the last to finish is a short one; nothing else reads them.
 EXPECTED_MINUTES: dict[str, float] = {
     "additions-burgers": 114.2, "main-burgers": 72.5, "main-swing39": 133.6,
     "robustness-pendulum": 46.8, "additions-pendulum": 84.4, "dmd-order": 82.9, "jellyfish": 77.0,
-    "ablate-pendulum": 75.7, "jellyfish-published": 64.4, "ablate-burgers": 13.3,
-    "main-pendulum": 50.3, "additions-swing39": 83.6, "linear-check": 39.8, "noise-burgers": 11.3,
+    "ablate-pendulum": 75.7, "jellyfish-published": 64.4, "ablate-burgers": 11.6,
+    "main-pendulum": 50.3, "additions-swing39": 83.6, "linear-check": 39.8, "noise-burgers": 11.0,
     "rank-deficient": 34.1, "nonaffine": 27.6, "robustness-kuramoto": 20.5,
-    "additions-kuramoto": 17.0, "sweep": 17.0, "main-kuramoto": 13.7, "noise-kuramoto": 7.5,
-    "dmd-gamma": 6.8, "ablate-kuramoto": 5.7,
+    "additions-kuramoto": 11.3, "sweep": 17.9, "main-kuramoto": 17.1, "noise-kuramoto": 7.5,
+    "dmd-gamma": 9.5, "ablate-kuramoto": 7.4,
 }
 
 
