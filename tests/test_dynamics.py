@@ -131,9 +131,23 @@ def test_cache_key_tells_apart_what_params_leave_out() -> None:
     assert PolynomialOscillator(2).cache_key("data", 5, 0) != PolynomialOscillator(3).cache_key("data", 5, 0)
 
     class Other(dynamics.LinearSystem):
-        pass
+        """The same system as a subclass of another name."""
 
     assert Other(A, B).cache_key("data", 5, 0) != dynamics.LinearSystem(A, B).cache_key("data", 5, 0)
+
+
+def test_code_digest_of_a_class_without_a_source_file_reads_its_compiled_code() -> None:
+    """A system class compiled from a string (a notebook cell) has no file to read: its digest
+    comes from its functions' compiled code, so an edited ``rhs`` still gives another digest,
+    and the same code the same one."""
+    from dynamics.base import code_digest
+
+    def compiled(body: str) -> type:
+        ns = {"__name__": "cell", "ControlSystem": dynamics.ControlSystem}
+        exec(compile(f"class Mine(ControlSystem):\n    def rhs(self, y, u, ns):\n        return {body}\n", "<cell>", "exec"), ns)
+        return ns["Mine"]
+
+    assert code_digest(compiled("y + u")) == code_digest(compiled("y + u")) != code_digest(compiled("-y + u"))
 
 
 def test_editing_ones_own_system_retires_its_cached_data(tmp_path, monkeypatch) -> None:
