@@ -796,6 +796,12 @@ def select_units(names: tuple[str, ...], units: tuple[str, ...] = ()) -> list[Un
     return [u for u in UNITS if u.name in names or u.section in names or u.name in units]
 
 
+def _selected(sections: tuple[str, ...] | None, units: tuple[str, ...]) -> list[Unit]:
+    """The units `report` and `plan` take: those of ``sections`` (None: every section, or none
+    where ``units`` names some) and the units ``units`` names (`select_units`)."""
+    return select_units(tuple(SECTIONS if sections is None and not units else sections or ()), tuple(units))
+
+
 # ------------------------------------------------------------------------------- page
 #: Methods that plan with the true model (the others learn from the data or, PID, are tuned on it).
 TRUE_MODEL = ("nmpc", "oracle", "min-energy", "linear-mpc")
@@ -1290,7 +1296,7 @@ def report(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[in
     if executor is not None and units_at_once > 1:
         raise ValueError(f"units_at_once={units_at_once} beside an executor: the executor decides how many units run at once")
     out = Path(out)
-    selected = select_units(tuple(SECTIONS if sections is None and not units else sections or ()), tuple(units))
+    selected = _selected(sections, units)
     if out.exists() and any(out.iterdir()) and not resume:
         if not ((out / "timings.json").exists() or (out / "units").is_dir()):
             raise ValueError(f"refusing to clear {out}: it is not empty and holds no earlier report (timings.json)")
@@ -1395,7 +1401,7 @@ def plan(out: str | Path = "docs/results", preset: str = "cpu", seeds: list[int]
     trains its own models and plans every task). No figure is scaled to other settings: a
     unit whose tasks, budget or device differ from the page's, or any preset but cpu, gets None."""
     out = Path(out)
-    selected = select_units(tuple(SECTIONS if sections is None and not units else sections or ()), tuple(units))
+    selected = _selected(sections, units)
     n_tasks = n_tasks or experiments.TASKS[preset]
     version = code_version() if resume else ""
     ctx = Context(out, preset, list(seeds), n_tasks, 1, 1, None, device)
