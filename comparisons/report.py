@@ -73,6 +73,7 @@ from typing import Any, Callable
 
 import numpy as np
 import scipy.linalg
+import scipy.stats
 
 import dynamics
 from dynamics.data import atomic_write
@@ -426,7 +427,8 @@ def _main_unit(name: str) -> Unit:
     def render(data: dict[str, Any]) -> str:
         summary = data["summary"]
         lines = [f"### {data['system']}", "", f"Command: `{data['command']}` — {summary['n_tasks']} tasks, "
-                 f"{summary['train_size']} training trajectories. The paper's figures stand beside the open-loop rows "
+                 f"{summary['train_size']} training trajectories; our figures are means {tables.se_text(summary.get('seed', 0))}. "
+                 "The paper's figures stand beside the open-loop rows "
                  "of its methods (its diffusion methods plan open loop) and beside its closed-loop baselines.", "",
                  "| method | form | execution | target loss (ours) | energy (ours) | paper target loss | paper energy | "
                  "ours/paper (loss) | train s | plan s | status |",
@@ -867,11 +869,14 @@ def paired_verdict(ours: np.ndarray, theirs: np.ndarray) -> tuple[str, float, fl
     return "ties", mean, se
 
 
-def _verdict(method: str, ms: dict[str, dict[str, Any]], scores: dict[str, dict[str, np.ndarray]]) -> str:
+def _verdict(method: str, ms: dict[str, dict[str, Any]], scores: dict[str, dict[str, np.ndarray]],
+             tested: list[int] | None = None) -> str:
     """One execution of SEDC against the model-free methods of the same execution that ran, by
     `paired_verdict` on the per-task target loss of the saved controls. SEDC as published
     (``sedc-paper``) meets the published peers and the baselines; the toolkit's SEDC meets
-    every model-free method, the ``-toolkit`` peers included."""
+    every model-free method, the ``-toolkit`` peers included. For each comparison that reached
+    a verdict other than "not tested", its number of tasks is appended to ``tested`` where
+    given."""
     tl = ms[method]["target_loss"]
     published = method.startswith("sedc-paper")
     rivals = [m for m, s in ms.items() if m not in TRUE_MODEL and not m.startswith("sedc") and s["status"] == "ok"
@@ -885,16 +890,27 @@ def _verdict(method: str, ms: dict[str, dict[str, Any]], scores: dict[str, dict[
         if m not in scores:
             continue
         word, mean, se = paired_verdict(scores[method]["target_loss"], scores[m]["target_loss"])
+        if tested is not None and word != "not tested":
+            tested.append(int(np.asarray(scores[m]["target_loss"]).size))
         groups[word].append(f"{m} ({ms[m]['target_loss']:.3g}; d = {mean:.2g} ± {se:.2g})")
     parts = [f"{word} {', '.join(names)}" for word, names in groups.items() if names]
     return f"{tl:.3g}: " + "; ".join(parts) if parts else f"{tl:.3g}; its rivals' per-task scores are missing"
+
+
+def _two_se_level(n: int) -> float:
+    """The false-alarm rate of `paired_verdict` over n tasks for normal, truly tied d:
+    P(|T| > 2) = 2 sf_t(2; n − 1), T Student's t with n − 1 degrees of freedom (4.55 % as
+    n → ∞, 5.1 % at n = 50, 10.2 % at n = 6)."""
+    return float(2 * scipy.stats.t.sf(2.0, n - 1))
 
 
 def verdicts(summaries: dict[str, Any], folders: dict[str, Path] | None = None) -> str:
     """Per system: SEDC in each execution against the model-free methods of the same execution
     (learned from the same data, or PID tuned on it) by the paired test `paired_verdict` over
     the tasks (the per-task scores of ``folders[system]/controls/``); then the true-model
-    methods' target loss, and SEDC's energy against the oracle's."""
+    methods' target loss, and SEDC's energy against the oracle's; last, how many paired tests
+    the summary made and their false-alarm rate at each task count (`_two_se_level`), none
+    corrected for the others."""
     lines = ["## Summary", "",
              "SEDC in each execution against the model-free methods of the same execution (open loop: controls planned "
              "once from the start; closed loop: acting on the measured state at every step), by a paired test over the "
@@ -905,6 +921,7 @@ def verdicts(summaries: dict[str, Any], folders: dict[str, Path] | None = None) 
              "toolkit's planner (`-toolkit`) included. Then the true-model methods, and SEDC's "
              "energy against the oracle's (the true-model minimum-energy solution that reaches the target).", ""]
     folders = folders or {}
+    tested: list[int] = []
     for name, summary in summaries.items():
         ms = summary["methods"]
         runs = [m for m in EXECUTIONS if m in ms and ms[m]["status"] == "ok"]
@@ -913,7 +930,7 @@ def verdicts(summaries: dict[str, Any], folders: dict[str, Path] | None = None) 
             lines.append(f"- **{name}**: SEDC did not run ({status}).")
             continue
         scores = _scores(folders[name], list(ms), ("target_loss",)) if name in folders else {}
-        text = "; ".join(f"SEDC {EXECUTIONS[m]} {_verdict(m, ms, scores)}" for m in runs) + "."
+        text = "; ".join(f"SEDC {EXECUTIONS[m]} {_verdict(m, ms, scores, tested)}" for m in runs) + "."
         best_tl = min(ms[m]["target_loss"] for m in runs)
         for m in (m for m in TRUE_MODEL if m in ms and ms[m]["status"] == "ok" and m != "oracle"):
             ml = ms[m]["target_loss"]
@@ -925,6 +942,13 @@ def verdicts(summaries: dict[str, Any], folders: dict[str, Path] | None = None) 
                      f"{oracle['target_loss']:.2g}): "
                      + ", ".join(f"{EXECUTIONS[m]} {ms[m]['energy'] / oracle['energy']:#.3g}×" for m in runs) + ".")
         lines.append(f"- **{name}**: {text}")
+    if tested:
+        counts = sorted(set(tested), reverse=True)
+        levels = ", ".join(f"{100 * _two_se_level(n):.2g} % over {n} tasks" for n in counts)
+        lines += ["", f"Each verdict is one test. For two methods whose scores truly tie, it reads as a win or a loss "
+                      f"with probability P(|t| > 2), t with n − 1 degrees of freedom over n tasks (for normal d): "
+                      f"{levels}. The summary makes {len(tested)} such tests and corrects none for the others, so a few "
+                      f"of its verdicts near two standard errors could read otherwise on other tasks."]
     return "\n".join(lines) + "\n"
 
 
@@ -1201,7 +1225,7 @@ def _run_unit(unit: Unit, ctx: Context, settings: dict[str, Any], version: str) 
         rec = {"unit": unit.name, "settings": settings, "code_version": version, "seconds": time.perf_counter() - start,
                **({"earlier_seconds": earlier} if resume else {}),
                "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "node": node_name(),
-               "machine": started["machine"], "data": data}
+               "machine": started["machine"], "jobs": ctx.jobs, "threads": ctx.threads, "data": data}
         path = ctx.out / "units" / f"{unit.name}.json"
         write_json(path, rec)
     except BaseException:
@@ -1456,11 +1480,14 @@ def unit_seconds(record: dict[str, Any]) -> float:
 
 
 def _minutes_text(record: dict[str, Any]) -> str:
-    """The units table's minutes: all tries (`unit_seconds`), and how they split where an
-    earlier try was continued, e.g. ``59.0 (44.5 + 14.5 earlier)``."""
+    """The units table's minutes: all tries (`unit_seconds`), how they split where an earlier
+    try was continued, e.g. ``59.0 (44.5 + 14.5 earlier)``, and ``--jobs N`` where the unit ran
+    N worker processes side by side (its minutes are then wall clock, not one process's; the
+    record's ``jobs``, absent from records made before the field)."""
     earlier = float(record.get("earlier_seconds", 0.0))
     text = f"{unit_seconds(record) / 60:.1f}"
-    return text + (f" ({record['seconds'] / 60:.1f} + {earlier / 60:.1f} earlier)" if earlier > 0 else "")
+    text += f" ({record['seconds'] / 60:.1f} + {earlier / 60:.1f} earlier)" if earlier > 0 else ""
+    return text + (f", --jobs {int(record['jobs'])}" if int(record.get("jobs") or 1) > 1 else "")
 
 
 def _wall_clock(records: dict[str, dict[str, Any]]) -> tuple[float, int]:
@@ -1514,7 +1541,8 @@ def write_page(out: Path, units: list[Unit], records: dict[str, dict[str, Any]],
            f"{','.join(stale)}` reruns exactly them ({sum(unit_seconds(records[u]) for u in stale) / 60:.1f} min of their own when "
            "they last ran).", ""] if stale else []),
         "Each unit's tasks, its diffusion methods' training budget (SEDCConfig fields replacing the preset's; "
-        "'preset' = none), minutes, finishing time, the node it ran on, that node's CPU and PyTorch (`executors.machine_name`: "
+        "'preset' = none), minutes (all tries; `--jobs N` where it ran N worker processes side by side, whose "
+        "minutes are wall clock), finishing time, the node it ran on, that node's CPU and PyTorch (`executors.machine_name`: "
         "the same code and seeds can train to other weights on another CPU model; '—' where the record predates the field) "
         "and its code version:", "",
         "| unit | tasks | budget | minutes | finished | node | machine | code version |", "|---|---|---|---|---|---|---|---|",

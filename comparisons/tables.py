@@ -35,6 +35,16 @@ def change(a: float, b: float) -> str:
     return f"{text}× {'lower' if r < 1 else 'higher'}"
 
 
+def se_text(seeds: Any) -> str:
+    """What a table's ``± SE`` is the standard error of: with one seed, SE = std(x) / √n over
+    the n tasks' scores x (``harness._se``, ddof 1); with several, over the seeds' per-seed
+    means (the tasks' spread then does not enter). ``seeds`` is a seed or a list of seeds."""
+    count = len(seeds) if isinstance(seeds, (list, tuple)) else 1
+    if count > 1:
+        return f"± SE over the {count} seeds' means"
+    return "± SE over the tasks (one seed)"
+
+
 def grid_markdown(table: dict[str, Any]) -> str:
     """A table with one line per row and one column per method (target loss / energy)."""
     methods: list[str] = []
@@ -44,7 +54,7 @@ def grid_markdown(table: dict[str, Any]) -> str:
         f"### {table['experiment']}",
         "",
         f"Command: `{table['command']}` — preset {table['preset']}, seeds {table['seeds']}, {table['n_tasks']} tasks per row.",
-        "Cells: mean target loss ± SE / mean energy.",
+        f"Cells: mean target loss {se_text(table['seeds'])} / mean energy.",
         "",
         "| row | train size | " + " | ".join(methods) + " |",
         "|---|---|" + "---|" * len(methods),

@@ -209,6 +209,7 @@ def test_report_sections_on_smoke(tmp_path) -> None:
     from comparisons.executors import machine_name
 
     assert record["machine"] == machine_name() and f"| {record['machine']} |" in page
+    assert (record["jobs"], record["threads"]) == (1, 1)  # one process of one thread per unit
     _run(["report", "--preset", "smoke", "--tasks", "2", "--sections", "rank-deficient,linear-check", "--out", str(out), "--resume"])
     assert json.loads((out / "units" / "rank-deficient.json").read_text()) == record
     assert (out / "README.md").read_text() == page
@@ -470,6 +471,11 @@ def test_report_verdicts_pair_like_with_like_and_test_each_beat(tmp_path) -> Non
     assert "beats pid" in closed_part and "rdm" in closed_part.split("The true-model")[0]
     assert "decision-diffuser" not in closed_part and "diffphycon" not in closed_part
     assert "true-model nmpc (closed loop) reaches 1e-20 (below" in text
+    # the count of tests made, each at its false-alarm rate over its task count: sedc meets
+    # decision-diffuser and diffphycon, sedc-cl meets pid and rdm, all over 8 tasks
+    assert "The summary makes 4 such tests" in text and "8.6 % over 8 tasks." in text
+    assert rep._two_se_level(2) == pytest.approx(1 - 2 / np.pi * np.arctan(2.0))  # t with 1 dof: Cauchy
+    assert rep._two_se_level(10**7) == pytest.approx(0.0455003, rel=1e-4)  # the normal limit, 2 Φ(−2)
     # every "beats" on the page passes the stated test on the saved scores
     import re
 
@@ -923,3 +929,6 @@ def test_page_time_counts_the_earlier_tries_a_resumed_unit_continued(tmp_path) -
     assert "during 2.0 min of wall clock" in page  # the last try's interval: the earlier one's is not recorded
     timings = json.loads((tmp_path / "p" / "timings.json").read_text())
     assert timings["total_seconds"] == 180.0 and timings["units"] == {"u": 180.0}
+    # a unit of two worker processes says so beside its minutes (they are wall clock)
+    page = rep.write_page(tmp_path / "q", [unit], {"u": {**rec, "jobs": 2}}, "smoke", [0], 2, "v").read_text()
+    assert "| u | 2 | preset | 3.0 (2.0 + 1.0 earlier), --jobs 2 |" in page
