@@ -1090,12 +1090,12 @@ def _load_record(path: Path, settings: dict[str, Any], version: str) -> dict[str
 #: each at the code version of the page's last column (7a1b48e2e4ee or 4e5a55e8b00f). ``units_at_once > 1`` and an executor start the longest
 #: first so that the last to finish is a short one; nothing else reads them.
 EXPECTED_MINUTES: dict[str, float] = {
-    "additions-burgers": 114.2, "main-burgers": 72.5, "main-swing39": 133.6,
+    "additions-burgers": 114.2, "main-burgers": 81.1, "main-swing39": 63.5,
     "robustness-pendulum": 46.8, "additions-pendulum": 84.4, "dmd-order": 82.9, "jellyfish": 77.0,
     "ablate-pendulum": 75.7, "jellyfish-published": 64.4, "ablate-burgers": 11.6,
-    "main-pendulum": 50.3, "additions-swing39": 83.6, "linear-check": 39.8, "noise-burgers": 11.0,
-    "rank-deficient": 34.1, "nonaffine": 27.6, "robustness-kuramoto": 20.5,
-    "additions-kuramoto": 11.3, "sweep": 17.9, "main-kuramoto": 17.1, "noise-kuramoto": 7.5,
+    "main-pendulum": 30.7, "additions-swing39": 83.6, "linear-check": 14.8, "noise-burgers": 11.0,
+    "rank-deficient": 14.1, "nonaffine": 14.8, "robustness-kuramoto": 11.3,
+    "additions-kuramoto": 11.3, "sweep": 17.9, "main-kuramoto": 17.1, "noise-kuramoto": 9.6,
     "dmd-gamma": 9.5, "ablate-kuramoto": 7.4,
 }
 

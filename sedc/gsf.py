@@ -69,8 +69,9 @@ def _derived_seed(*key: int) -> int:
 def run_gsf(model: "SEDC", train: Trajectories, val: Trajectories,
             on_round: Callable[[int, "SEDC"], None] | None = None) -> None:
     """The GSF rounds of the module docstring on a fitted ``model``; appends one record per
-    round to ``model.history["gsf"]`` (energy and target loss of the round's simulated plans,
-    generated and accepted counts, fine-tuning steps, validation loss before and after,
+    round to ``model.history["gsf"]`` (mean energy and target loss of the round's accepted
+    plans, simulated in the true system: the rollouts the filter keeps, not all generated ones,
+    nan where none is kept; generated and accepted counts, fine-tuning steps, validation loss before and after,
     ``best_step`` (0: fine-tuning did not beat the round's starting weights), pool size,
     seconds) and leaves the pool in ``model.pool``."""
     cfg = model.config
