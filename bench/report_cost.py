@@ -66,10 +66,6 @@ def _method_records(obj: Any, name: str = "") -> Iterator[tuple[str, dict[str, A
             yield from _method_records(value, name)
 
 
-def _row_label(path: list[str]) -> str:
-    return "/".join(path)
-
-
 def unit_items(folder: Path) -> list[tuple[str, str, float]]:
     """``(kind, method, seconds)`` for one unit folder: ``train`` and ``gsf`` (a part of the
     same method's ``train``) for each method that trained its own model, ``plan`` for every
