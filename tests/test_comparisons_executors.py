@@ -79,6 +79,18 @@ def touch_later(path, seconds):
     time.sleep(seconds)
     Path(path).write_text("ran to the end")
     return seconds
+
+
+def touch_once_started(path, other, seconds):
+    # like touch_later, but holds until the task writing `other` has started (at most 120 s),
+    # so that "runs beside it" does not hang on how fast a worker process starts
+    Path(path + ".started").write_text("started")
+    deadline = time.time() + 120
+    while not Path(other + ".started").exists() and time.time() < deadline:
+        time.sleep(0.01)
+    time.sleep(seconds)
+    Path(path).write_text("ran to the end")
+    return seconds
 '''
 
 
@@ -458,7 +470,7 @@ def test_local_tasks_of_one_group_never_run_at_once(plugin, tmp_path) -> None:
     """Two tasks of one group run one after the other while a task outside it runs beside
     them: with two workers, the second grouped task starts only after the first has ended."""
     marks = {k: tmp_path / k for k in ("a", "b", "free")}
-    tasks = [Task("a", plugin.touch_later, (str(marks["a"]), 1.0), "a", "memory"),
+    tasks = [Task("a", plugin.touch_once_started, (str(marks["a"]), str(marks["free"]), 0.5), "a", "memory"),
              Task("b", plugin.touch_later, (str(marks["b"]), 1.0), "b", "memory"),
              Task("free", plugin.touch_later, (str(marks["free"]), 0.2), "free")]
     lines: list[str] = []
