@@ -249,6 +249,28 @@ def test_a_training_store_shares_trainings_between_runs_with_the_same_numbers(tm
         TrainingStore(tmp_path, "")
 
 
+def test_gsf_rounds_from_a_stored_round0_copy_give_the_in_process_controls(tmp_path) -> None:
+    """An additions row with GSF rounds of its own, started from the round-0 copy that an
+    earlier run left in the store (a resumed unit's later try), ends with the controls it gets
+    from the in-process copy of one uninterrupted run."""
+    from comparisons.trainings import TrainingStore
+
+    budget = {"gsf_max_steps": 40, "gsf_patience": 5}
+    system = dynamics.make("rank_deficient")
+    y0, yf = system.tasks(3, seed=0)
+    donor, row = "sedc-paper+inverse", "sedc-paper+inverse+guidance+projection+final-steps+least-norm+gsf"
+    one_run = harness.compare(system, [donor, row], 40, y0, yf, preset="smoke", progress=None, budget=budget)
+    store = TrainingStore(tmp_path / ".trainings", "v1")
+    harness.compare(system, [donor], 40, y0, yf, preset="smoke", progress=None, budget=budget, trainings=store)
+    later = harness.compare(system, [row], 40, y0, yf, preset="smoke", progress=None, budget=budget, trainings=store)
+    a, b = one_run.results[row][0], later.results[row][0]
+    assert a.info["shared_training"] == f"{donor} before its GSF rounds"
+    assert b.info["shared_training"] == f"{donor} before its GSF rounds of rank_deficient"
+    assert b.info["gsf"] and len(b.info["gsf"]) == len(a.info["gsf"])
+    np.testing.assert_array_equal(b.u, a.u)
+    np.testing.assert_array_equal(b.target_loss, a.target_loss)
+
+
 # ---------------------------------------------------------------------- what a learned method may know
 #: Learned methods: every diffusion method by name, and the classical ones that learn from data.
 LEARNED = [*__import__("sedc").names(), "sedc-paper+inverse+guidance", "learned-mpc", "bc", "bppo"]
