@@ -1091,7 +1091,7 @@ def _load_record(path: Path, settings: dict[str, Any], version: str) -> dict[str
 #: first so that the last to finish is a short one; nothing else reads them.
 EXPECTED_MINUTES: dict[str, float] = {
     "additions-burgers": 114.2, "main-burgers": 81.1, "main-swing39": 63.5,
-    "robustness-pendulum": 46.8, "additions-pendulum": 67.8, "dmd-order": 82.9, "jellyfish": 77.0,
+    "robustness-pendulum": 46.8, "additions-pendulum": 67.8, "dmd-order": 63.1, "jellyfish": 77.0,
     "ablate-pendulum": 49.4, "jellyfish-published": 64.4, "ablate-burgers": 11.6,
     "main-pendulum": 30.7, "additions-swing39": 84.2, "linear-check": 14.8, "noise-burgers": 11.0,
     "rank-deficient": 14.1, "nonaffine": 14.8, "robustness-kuramoto": 11.3,
